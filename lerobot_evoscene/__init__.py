@@ -1,0 +1,9 @@
+"""EvoScene-VLA for LeRobot.
+
+Importing the package registers the `evoscene` policy type (EvoSceneConfig) and the `evoscene_fetch`
+env type. It stays light: models, mujoco and transformers load only when used.
+"""
+
+from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
+
+__all__ = ["EvoSceneConfig"]

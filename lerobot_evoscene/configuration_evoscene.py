@@ -1,0 +1,227 @@
+"""EvoSceneConfig: every setting of EvoScene-VLA as a LeRobot policy config field.
+
+Defaults are the tiny CPU preset; `policy_configs/evoscene_paper.json` holds the paper's Appendix A values.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, NormalizationMode
+from lerobot.optim.optimizers import AdamWConfig
+
+BACKBONE_FAMILIES = ("qwen2_5_vl",)
+PRIOR_MODES = ("recurrent", "cold")
+TRAIN_PRIOR_MODES = ("cold", "warm")
+TIME_SAMPLINGS = ("uniform", "beta")
+DTYPES = ("float32", "bfloat16")
+
+
+class EvoSceneConfigError(ValueError):
+    """A config field holds a value EvoScene cannot run with; the message names the field and the fix."""
+
+
+def default_key_frame_offsets(n_action_steps: int, num_key_frames: int) -> list[int]:
+    """Evenly spaced offsets ending at the executed step count, so k_K is the next prior's frame.
+
+    Offset k names the scene after k actions of the chunk have run (frame t+k).
+    """
+    return [math.ceil(n_action_steps * (i + 1) / num_key_frames) for i in range(num_key_frames)]
+
+
+@PreTrainedConfig.register_subclass("evoscene")
+@dataclass
+class EvoSceneConfig(PreTrainedConfig):
+    # --- inputs -------------------------------------------------------------------------------------
+    # Camera keys in prefix order; empty means every VISUAL input feature, in dataset order.
+    views: list[str] = field(default_factory=list)
+    image_size: int = 112  # images are resized to this square size; a multiple of 28 (14 px patches, 2x2 merge)
+    tokenizer_max_length: int = 32
+    # None: the backbone's own tokenizer when a pretrained backbone is given, else the built-in byte tokenizer.
+    tokenizer_name: str | None = None
+
+    # --- horizon ------------------------------------------------------------------------------------
+    n_obs_steps: int = 1
+    chunk_size: int = 16  # H + 1 action tokens
+    n_action_steps: int = 16  # actions executed per chunk = re-observation period
+    num_key_frames: int = 3  # K
+    # Scene key frames k_1 < ... < k_K in 1..chunk_size; empty -> evenly spaced, ending at n_action_steps.
+    key_frame_offsets: list[int] = field(default_factory=list)
+
+    # --- scene prefix -------------------------------------------------------------------------------
+    n_obs_slots: int = 4  # N_obs per view
+    n_prior_slots: int = 8  # N_prior
+    prior_mode: str = "recurrent"  # inference: "recurrent" writes ẑ^(k_K) back; "cold" = prior-off ablation
+    train_prior_mode: str = "cold"  # training: "cold" learned embeddings; "warm" deployed path on frame t-P
+
+    # --- backbone (VLM) -----------------------------------------------------------------------------
+    backbone: str = "qwen2_5_vl"
+    # Local folder or repo id of pretrained weights (e.g. Qwen/Qwen2.5-VL-3B-Instruct); None -> random init
+    # from the vlm_* / vision_* sizes below.
+    pretrained_backbone_path: str | None = None
+    vlm_hidden_size: int = 128
+    vlm_num_layers: int = 4
+    vlm_num_heads: int = 4
+    vlm_num_kv_heads: int = 2
+    vlm_intermediate_size: int = 256
+    vlm_vocab_size: int = 272
+    vision_depth: int = 2
+    vision_hidden_size: int = 64
+    vision_num_heads: int = 2
+    vision_intermediate_size: int = 128
+    freeze_vision_encoder: bool = False
+
+    # --- action expert ------------------------------------------------------------------------------
+    expert_width: int = 64
+    expert_depth: int = 0  # 0 -> as deep as the VLM (layer-wise attention to the prefix cache)
+    expert_num_heads: int = 0  # 0 -> as many query heads as the VLM; head_dim and KV heads follow the VLM
+    expert_intermediate_size: int = 0  # 0 -> 4 x expert_width
+
+    # --- flow matching ------------------------------------------------------------------------------
+    num_inference_steps: int = 10  # Euler steps
+    time_sampling: str = "uniform"  # the paper samples τ ~ U[0,1]; "beta" is the pi0.5 recipe
+    min_period: float = 4e-3
+    max_period: float = 4.0
+
+    # --- losses -------------------------------------------------------------------------------------
+    # Training-only heads, by loss-hook name (see lerobot_evoscene.supervision). Empty: action + scene FM only.
+    loss_hooks: list[str] = field(default_factory=list)
+    lambda_geo: float = 0.04
+    lambda_rep: float = 0.10
+    lambda_pred: float = 0.10
+    lambda_scene_fm: float = 0.01
+
+    # --- precision ----------------------------------------------------------------------------------
+    dtype: str = "float32"  # VLM storage; the action expert always runs in float32
+
+    # --- optimizer (Appendix A: AdamW, constant lr 1e-4) --------------------------------------------
+    optimizer_lr: float = 1e-4
+    optimizer_betas: tuple[float, float] = (0.9, 0.95)
+    optimizer_eps: float = 1e-8
+    optimizer_weight_decay: float = 1e-2
+    optimizer_grad_clip_norm: float = 1.0
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    def __post_init__(self):
+        super().__post_init__()
+        self._check_choice("backbone", BACKBONE_FAMILIES)
+        self._check_choice("prior_mode", PRIOR_MODES)
+        self._check_choice("train_prior_mode", TRAIN_PRIOR_MODES)
+        self._check_choice("time_sampling", TIME_SAMPLINGS)
+        self._check_choice("dtype", DTYPES)
+        for name in ("chunk_size", "n_action_steps", "num_key_frames", "n_obs_slots", "n_prior_slots",
+                     "num_inference_steps", "tokenizer_max_length", "expert_width"):
+            if getattr(self, name) <= 0:
+                raise EvoSceneConfigError(f"`{name}` must be positive, got {getattr(self, name)}.")
+        if self.n_obs_steps != 1:
+            raise EvoSceneConfigError(
+                f"`n_obs_steps` must be 1 (got {self.n_obs_steps}): EvoScene carries history in its recurrent "
+                "scene prior, not in stacked frames."
+            )
+        if self.image_size <= 0 or self.image_size % 28 != 0:
+            raise EvoSceneConfigError(
+                f"`image_size` must be a positive multiple of 28 (14 px patches merged 2x2), got {self.image_size}; "
+                "try 112 or 224."
+            )
+        if self.n_action_steps > self.chunk_size:
+            raise EvoSceneConfigError(
+                f"`n_action_steps` ({self.n_action_steps}) is larger than `chunk_size` ({self.chunk_size}): a chunk "
+                "cannot execute more actions than it predicts. Lower n_action_steps or raise chunk_size."
+            )
+        if not self.key_frame_offsets:
+            self.key_frame_offsets = default_key_frame_offsets(self.n_action_steps, self.num_key_frames)
+        offsets = list(self.key_frame_offsets)
+        if len(offsets) != self.num_key_frames:
+            raise EvoSceneConfigError(
+                f"`key_frame_offsets` has {len(offsets)} entries but `num_key_frames` is {self.num_key_frames}; "
+                "give one offset per key frame or leave key_frame_offsets empty for the default."
+            )
+        if any(b <= a for a, b in zip(offsets, offsets[1:])) or offsets[0] < 1 or offsets[-1] > self.chunk_size:
+            raise EvoSceneConfigError(
+                f"`key_frame_offsets` {offsets} must be strictly increasing within 1..chunk_size "
+                f"({self.chunk_size}); offset k names the scene after k executed actions."
+            )
+        if self.vlm_hidden_size % self.vlm_num_heads or self.vlm_num_heads % self.vlm_num_kv_heads:
+            raise EvoSceneConfigError(
+                "`vlm_hidden_size` must be divisible by `vlm_num_heads`, and `vlm_num_heads` by "
+                f"`vlm_num_kv_heads` (got {self.vlm_hidden_size}, {self.vlm_num_heads}, {self.vlm_num_kv_heads})."
+            )
+        for w in ("lambda_geo", "lambda_rep", "lambda_pred", "lambda_scene_fm"):
+            if getattr(self, w) < 0:
+                raise EvoSceneConfigError(f"`{w}` must be >= 0, got {getattr(self, w)}.")
+
+    def _check_choice(self, name: str, allowed: tuple[str, ...]) -> None:
+        value = getattr(self, name)
+        if value not in allowed:
+            raise EvoSceneConfigError(f"`{name}`={value!r} is not supported; choose one of {list(allowed)}.")
+
+    # --- LeRobot hooks ------------------------------------------------------------------------------
+    @property
+    def warm_prior_period(self) -> int:
+        """P: frames between two control calls, i.e. how far back the warm prior's source frame lies."""
+        return self.n_action_steps
+
+    @property
+    def observation_delta_indices(self) -> list[int] | None:
+        if self.train_prior_mode == "warm":
+            return [-self.warm_prior_period, 0]
+        return None
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(self.chunk_size))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    @property
+    def image_keys(self) -> list[str]:
+        """Camera keys the prefix consumes, in prefix order."""
+        available = [k for k, ft in self.input_features.items() if ft.type is FeatureType.VISUAL]
+        if not self.views:
+            return available
+        keys = [v if v.startswith("observation.") else f"observation.images.{v}" for v in self.views]
+        return keys
+
+    def validate_features(self) -> None:
+        available = [k for k, ft in self.input_features.items() if ft.type is FeatureType.VISUAL]
+        if not available:
+            raise EvoSceneConfigError(
+                "EvoScene needs at least one camera input (a VISUAL feature such as observation.images.head); "
+                f"the input features are {list(self.input_features)}."
+            )
+        missing = [k for k in self.image_keys if k not in available]
+        if missing:
+            raise EvoSceneConfigError(
+                f"`views` asks for cameras {missing} that the dataset/env does not provide; available cameras: "
+                f"{available}. Fix --policy.views or rename the dataset keys with --rename_map."
+            )
+        if self.robot_state_feature is None:
+            raise EvoSceneConfigError(
+                "EvoScene needs a robot state input `observation.state` (the r_t token); none was found in "
+                f"{list(self.input_features)}."
+            )
+        if self.action_feature is None:
+            raise EvoSceneConfigError("EvoScene needs an `action` output feature.")
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            betas=self.optimizer_betas,
+            eps=self.optimizer_eps,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self):
+        return None  # constant learning rate (Appendix A)

@@ -1,0 +1,159 @@
+"""The deployed EvoScene network: VLM scene prefix + action expert that co-denoises actions and scene tokens."""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
+from lerobot_evoscene.model.action_expert import ActionExpert
+from lerobot_evoscene.model.backbone import QwenVLBackbone
+from lerobot_evoscene.model.flow_matching import euler_integrate
+from lerobot_evoscene.model.masks import (
+    IMAGE,
+    LANGUAGE,
+    OBS_SLOT,
+    PRIOR_SLOT,
+    PrefixLayout,
+    expert_attention_mask,
+    prefix_attention_mask,
+    to_additive,
+)
+from lerobot_evoscene.model.scene_prefix import ScenePrefix
+
+
+@dataclass
+class PrefixOutput:
+    """What one VLM prefix pass leaves for the expert and for training-only heads."""
+
+    layout: PrefixLayout
+    kv: list[tuple[torch.Tensor, torch.Tensor]]  # per VLM layer, (B, kv_heads, Lp, head_dim)
+    valid: torch.Tensor  # (B, Lp) bool
+    hidden: torch.Tensor  # (B, Lp, D) final VLM hidden states
+
+    @property
+    def s_p(self) -> torch.Tensor:
+        """(B, N_prior, D) corrected scene representation of this chunk."""
+        return self.hidden[:, self.layout.span(PRIOR_SLOT)]
+
+    @property
+    def s_obs(self) -> torch.Tensor:
+        """(B, V, N_obs, D) observation-slot outputs per view."""
+        v = self.layout.num_views
+        return torch.stack([self.hidden[:, self.layout.span(OBS_SLOT, i)] for i in range(v)], dim=1)
+
+    @property
+    def image_hidden(self) -> torch.Tensor:
+        """(B, V, T_img, D) VLM outputs at the image-token positions."""
+        v = self.layout.num_views
+        return torch.stack([self.hidden[:, self.layout.span(IMAGE, i)] for i in range(v)], dim=1)
+
+    @property
+    def language_hidden(self) -> torch.Tensor:
+        return self.hidden[:, self.layout.span(LANGUAGE)]
+
+
+class EvoSceneModel(nn.Module):
+    def __init__(self, cfg: EvoSceneConfig, state_dim: int, action_dim: int, num_views: int):
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = QwenVLBackbone(cfg)
+        dims = self.backbone.dims
+        d = dims.hidden_size
+        self.scene_prefix = ScenePrefix(num_views, cfg.n_obs_slots, cfg.n_prior_slots, d, self.backbone.embedding_std)
+
+        depth = cfg.expert_depth or dims.num_layers
+        if depth > dims.num_layers:
+            raise EvoSceneConfigError(
+                f"`expert_depth` ({depth}) exceeds the VLM depth ({dims.num_layers}); each expert layer reads "
+                "one VLM layer's cache. Use expert_depth <= VLM layers (0 = same depth)."
+            )
+        heads = cfg.expert_num_heads or dims.num_heads
+        if heads % dims.num_kv_heads:
+            raise EvoSceneConfigError(
+                f"`expert_num_heads` ({heads}) must be a multiple of the VLM's KV heads ({dims.num_kv_heads})."
+            )
+        # Expert layer j reads VLM layer (L - depth + j): a shallower expert attends to the deepest layers.
+        self.expert_layer_map = list(range(dims.num_layers - depth, dims.num_layers))
+        w = cfg.expert_width
+        self.expert = ActionExpert(
+            width=w, depth=depth, num_heads=heads, num_kv_heads=dims.num_kv_heads, head_dim=dims.head_dim,
+            intermediate_size=cfg.expert_intermediate_size or 4 * w, rope_theta=dims.rope_theta,
+            rms_norm_eps=dims.rms_norm_eps, min_period=cfg.min_period, max_period=cfg.max_period,
+        )
+        self.n_scene_tokens = cfg.num_key_frames * cfg.n_prior_slots
+        self.state_in = nn.Linear(state_dim, w)
+        self.action_in = nn.Linear(action_dim, w)
+        self.scene_in = nn.Linear(d, w)  # D-wide standardized scene space -> expert width
+        self.scene_token_embed = nn.Parameter(torch.zeros(self.n_scene_tokens, w))  # which key frame / slot
+        self.action_out = nn.Linear(w, action_dim)
+        self.scene_out = nn.Linear(w, d)
+        nn.init.normal_(self.scene_token_embed, std=0.02)
+
+    @property
+    def hidden_size(self) -> int:
+        return self.backbone.dims.hidden_size
+
+    # --- prefix ------------------------------------------------------------------------------------
+    def encode_prefix(self, images: list[torch.Tensor], lang_tokens: torch.Tensor, lang_mask: torch.Tensor,
+                      prior: torch.Tensor) -> PrefixOutput:
+        """One VLM pass over [images, language, obs slots, prior slots]; `prior` is (B, N_prior, D) standardized."""
+        img = self.backbone.embed_images(images)
+        lang = self.backbone.embed_language(lang_tokens)
+        obs, pri = self.scene_prefix.slot_embeddings(prior)
+        dtype = lang.dtype
+        embeds = torch.cat([t.to(dtype) for t in img] + [lang, obs.to(dtype), pri.to(dtype)], dim=1)
+        layout = PrefixLayout.build([t.shape[1] for t in img], lang.shape[1], self.cfg.n_obs_slots,
+                                    self.cfg.n_prior_slots)
+        b = embeds.shape[0]
+        valid = torch.ones(b, layout.length, dtype=torch.bool, device=embeds.device)
+        valid[:, layout.span(LANGUAGE)] = lang_mask.bool()
+        mask = to_additive(prefix_attention_mask(layout, valid), dtype)
+        position_ids = torch.cumsum(valid.long(), dim=1) - 1
+        hidden, kv = self.backbone.forward_prefix(embeds, mask, position_ids)
+        return PrefixOutput(layout=layout, kv=kv, valid=valid, hidden=hidden)
+
+    # --- expert ------------------------------------------------------------------------------------
+    def velocity(self, prefix: PrefixOutput, state: torch.Tensor, scene_t: torch.Tensor, actions_t: torch.Tensor,
+                 tau: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Suffix [r_t | z^τ | a^τ] -> (v_actions (B, chunk, A), v_scene (B, K, N_prior, D))."""
+        b, k, n, d = scene_t.shape
+        device_type = state.device.type
+        # The expert runs in float32 whatever precision the VLM uses (Appendix A).
+        with torch.autocast(device_type=device_type, enabled=False) if device_type in ("cuda", "cpu") else nullcontext():
+            suffix = torch.cat(
+                [
+                    self.state_in(state.float())[:, None],
+                    self.scene_in(scene_t.float().reshape(b, k * n, d)) + self.scene_token_embed,
+                    self.action_in(actions_t.float()),
+                ],
+                dim=1,
+            )
+            mask = expert_attention_mask(prefix.valid, 1, k * n, actions_t.shape[1])
+            n_valid = prefix.valid.sum(dim=1, keepdim=True)
+            position_ids = n_valid + torch.arange(suffix.shape[1], device=suffix.device)[None]
+            kv = [(prefix.kv[i][0].float(), prefix.kv[i][1].float()) for i in self.expert_layer_map]
+            h = self.expert(suffix, tau.float(), kv, mask, position_ids)
+            v_scene = self.scene_out(h[:, 1 : 1 + k * n]).reshape(b, k, n, d)
+            v_actions = self.action_out(h[:, 1 + k * n :])
+        return v_actions, v_scene
+
+    # --- sampling ----------------------------------------------------------------------------------
+    def sample(self, images, lang_tokens, lang_mask, prior, state, action_noise, scene_noise,
+               recompute_prefix: bool = False) -> tuple[torch.Tensor, torch.Tensor, PrefixOutput]:
+        """Euler-integrate actions and scene tokens jointly from noise.
+
+        The prefix runs once and its cache is reused by every step; `recompute_prefix=True` re-encodes it at
+        every step instead (a reference for tests, never used at deployment).
+        """
+        prefix = self.encode_prefix(images, lang_tokens, lang_mask, prior)
+
+        def velocity(a, z, tau):
+            p = self.encode_prefix(images, lang_tokens, lang_mask, prior) if recompute_prefix else prefix
+            return self.velocity(p, state, z, a, tau)
+
+        actions, scene = euler_integrate(velocity, action_noise, scene_noise, self.cfg.num_inference_steps)
+        return actions, scene, prefix

@@ -1,0 +1,39 @@
+"""Joint action-scene flow matching: one shared τ, independent noises, x^τ = τ·ε + (1-τ)·x_0, target ε - x_0."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+
+def sample_time(batch_size: int, mode: str, device: torch.device) -> torch.Tensor:
+    if mode == "uniform":
+        return torch.rand(batch_size, device=device)
+    # pi0.5 recipe: Beta(1.5, 1) biased towards noisy times, kept off the endpoints
+    beta = torch.distributions.Beta(torch.tensor(1.5, device=device), torch.tensor(1.0, device=device))
+    return beta.sample((batch_size,)) * 0.999 + 0.001
+
+
+def interpolate(x0: torch.Tensor, noise: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+    t = tau.view(-1, *([1] * (x0.dim() - 1)))
+    return t * noise + (1 - t) * x0
+
+
+def velocity_target(x0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    return noise - x0
+
+
+VelocityFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+
+
+def euler_integrate(velocity: VelocityFn, actions: torch.Tensor, scene: torch.Tensor, num_steps: int):
+    """Integrate from τ=1 (noise) to τ=0; `velocity(actions, scene, tau) -> (v_actions, v_scene)`."""
+    dt = -1.0 / num_steps
+    b = actions.shape[0]
+    for i in range(num_steps):
+        tau = torch.full((b,), 1.0 + i * dt, device=actions.device, dtype=torch.float32)
+        v_a, v_s = velocity(actions, scene, tau)
+        actions = actions + dt * v_a
+        scene = scene + dt * v_s
+    return actions, scene

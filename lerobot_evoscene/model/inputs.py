@@ -1,0 +1,127 @@
+"""Turn a LeRobot batch into the model's inputs, with errors that name the key and the fix.
+
+Training batches carry a time axis (B, T, ...) when the config asks for past frames (warm priors); eval
+batches from lerobot-eval have none (B, ...). Both are accepted here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+
+
+class EvoSceneInputError(ValueError):
+    """A batch does not match what the policy was configured for."""
+
+
+@dataclass
+class ModelInputs:
+    images: list[torch.Tensor]  # per view (B, 3, H, W) float in [0, 1], current frame
+    state: torch.Tensor  # (B, S)
+    lang_tokens: torch.Tensor  # (B, L) long
+    lang_mask: torch.Tensor  # (B, L) bool
+    prev_images: list[torch.Tensor] | None = None  # frame t-P (warm-prior training)
+    prev_state: torch.Tensor | None = None
+    prev_is_pad: torch.Tensor | None = None  # (B,) frame t-P lies before the episode start
+    actions: torch.Tensor | None = None  # (B, chunk, A)
+    action_is_pad: torch.Tensor | None = None  # (B, chunk) bool
+
+    @property
+    def batch_size(self) -> int:
+        return self.state.shape[0]
+
+
+def _require(batch: dict, key: str, hint: str):
+    if key not in batch or batch[key] is None:
+        present = sorted(k for k in batch if isinstance(k, str))
+        raise EvoSceneInputError(f"Batch lacks `{key}`. {hint} Keys present: {present}.")
+    return batch[key]
+
+
+def _split_time(x: torch.Tensor, base_ndim: int, key: str) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Returns (current, first) along the optional time axis: (B, *base) or (B, T, *base)."""
+    if x.ndim == base_ndim + 1:
+        return x, None
+    if x.ndim == base_ndim + 2:
+        return x[:, -1], (x[:, 0] if x.shape[1] > 1 else None)
+    raise EvoSceneInputError(
+        f"`{key}` has shape {tuple(x.shape)}; expected (B, {'...' if base_ndim else ''}) with "
+        f"{base_ndim + 1} dims, or (B, T, ...) with {base_ndim + 2}."
+    )
+
+
+def _check_finite(x: torch.Tensor, key: str, batch: dict) -> None:
+    if torch.isfinite(x).all():
+        return
+    bad = (~torch.isfinite(x)).reshape(x.shape[0], -1).any(dim=1).nonzero().flatten().tolist()
+    where = []
+    for row in bad[:5]:
+        ep = batch.get("episode_index")
+        idx = batch.get("index")
+        ep_s = f"episode {int(ep[row])}" if torch.is_tensor(ep) else "episode ?"
+        idx_s = f"frame index {int(idx[row])}" if torch.is_tensor(idx) else "frame index ?"
+        where.append(f"row {row} ({ep_s}, {idx_s})")
+    raise EvoSceneInputError(
+        f"`{key}` contains NaN or inf in {', '.join(where)}; the batch was refused. Clean or drop those "
+        "frames in the dataset (e.g. re-record the episode, or filter with --dataset.episodes)."
+    )
+
+
+def parse_batch(batch: dict, image_keys: list[str], state_dim: int, action_dim: int,
+                training: bool) -> ModelInputs:
+    images, prev_images = [], []
+    for key in image_keys:
+        img = _require(batch, key, "A camera the policy was trained with is missing: check the env/dataset "
+                                   "camera names or pass --rename_map.")
+        if not torch.is_tensor(img) or not img.is_floating_point():
+            raise EvoSceneInputError(
+                f"`{key}` must be a float tensor in [0, 1] shaped (B, 3, H, W); got "
+                f"{type(img).__name__} {getattr(img, 'dtype', '')}. Run the batch through the policy's "
+                "preprocessor (lerobot-train/eval convert uint8 frames to float)."
+            )
+        cur, first = _split_time(img, 3, key)
+        if cur.shape[-3] != 3:
+            raise EvoSceneInputError(f"`{key}` must be channel-first RGB (B, 3, H, W); got shape {tuple(img.shape)}.")
+        _check_finite(cur, key, batch)
+        images.append(cur)
+        prev_images.append(first)
+    b = images[0].shape[0]
+    for key, img in zip(image_keys, images):
+        if img.shape[0] != b:
+            raise EvoSceneInputError(f"`{key}` has batch size {img.shape[0]}, other cameras {b}.")
+
+    state = _require(batch, OBS_STATE, "EvoScene reads the robot state r_t from `observation.state`.")
+    state, prev_state = _split_time(state, 1, OBS_STATE)
+    if state.shape[-1] != state_dim or state.shape[0] != b:
+        raise EvoSceneInputError(
+            f"`{OBS_STATE}` has shape {tuple(state.shape)}; expected ({b}, {state_dim}) as in the config's input "
+            "features."
+        )
+    _check_finite(state, OBS_STATE, batch)
+
+    tokens = _require(batch, OBS_LANGUAGE_TOKENS, "Run the batch through the EvoScene preprocessor, which "
+                                                  "tokenizes the `task` string.")
+    mask = _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "Run the batch through the EvoScene preprocessor.")
+
+    out = ModelInputs(images=images, state=state, lang_tokens=tokens.long(), lang_mask=mask.bool())
+    if prev_state is not None and all(p is not None for p in prev_images):
+        out.prev_images, out.prev_state = prev_images, prev_state
+        pad = batch.get(f"{OBS_STATE}_is_pad")
+        out.prev_is_pad = pad[:, 0].bool() if torch.is_tensor(pad) and pad.ndim == 2 else torch.zeros(
+            b, dtype=torch.bool, device=state.device)
+
+    if training:
+        actions = _require(batch, ACTION, "Training needs the action chunk under `action`.")
+        if actions.ndim != 3 or actions.shape[0] != b or actions.shape[-1] != action_dim:
+            raise EvoSceneInputError(
+                f"`{ACTION}` has shape {tuple(actions.shape)}; expected ({b}, chunk_size, {action_dim}). The "
+                "dataset must be read with the policy's action delta timestamps."
+            )
+        _check_finite(actions, ACTION, batch)
+        out.actions = actions
+        pad = batch.get(f"{ACTION}_is_pad")
+        out.action_is_pad = (pad.bool() if torch.is_tensor(pad)
+                             else torch.zeros(actions.shape[:2], dtype=torch.bool, device=actions.device))
+    return out

@@ -1,0 +1,263 @@
+"""EvoScenePolicy: LeRobot's face of EvoScene-VLA (training loss, chunked sampling, recurrent scene prior)."""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from pathlib import Path
+
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from safetensors.torch import load_file
+from torch import Tensor, nn
+
+from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
+from lerobot_evoscene.model.evoscene_model import EvoSceneModel
+from lerobot_evoscene.model.flow_matching import interpolate, sample_time, velocity_target
+from lerobot_evoscene.model.inputs import ModelInputs, parse_batch
+from lerobot_evoscene.model.scene_prefix import standardize
+import lerobot_evoscene.processor_evoscene  # noqa: F401  registers the tokenizer step for checkpoint reloads
+from lerobot_evoscene.model.tokenizer import (
+    BYTE_TOKENIZER_NAME,
+    byte_tokenizer_vocab_size,
+    load_tokenizer,
+    resolve_tokenizer_name,
+)
+
+logger = logging.getLogger(__name__)
+
+TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
+
+
+class EvoSceneCheckpointError(RuntimeError):
+    """A checkpoint does not fit the policy built from its config."""
+
+
+class EvoScenePolicy(PreTrainedPolicy):
+    config_class = EvoSceneConfig
+    name = "evoscene"
+
+    def __init__(self, config: EvoSceneConfig, dataset_stats=None, dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.image_keys = config.image_keys
+        self.state_dim = config.robot_state_feature.shape[0]
+        self.action_dim = config.action_feature.shape[0]
+        if (resolve_tokenizer_name(config.tokenizer_name, config.pretrained_backbone_path) == BYTE_TOKENIZER_NAME
+                and config.pretrained_backbone_path is None and config.vlm_vocab_size < byte_tokenizer_vocab_size()):
+            raise EvoSceneConfigError(
+                f"`vlm_vocab_size` ({config.vlm_vocab_size}) is smaller than the byte-level tokenizer's "
+                f"vocabulary ({byte_tokenizer_vocab_size()}); raise it."
+            )
+        self.model = EvoSceneModel(config, self.state_dim, self.action_dim, num_views=len(self.image_keys))
+        if config.dtype == "bfloat16":
+            self.model.backbone.to(torch.bfloat16)
+        self.loss_hooks = self._build_loss_hooks(config, dataset_meta)
+        self.reset()
+
+    def _build_loss_hooks(self, config: EvoSceneConfig, dataset_meta) -> nn.ModuleDict:
+        if not config.loss_hooks:
+            return nn.ModuleDict()
+        from lerobot_evoscene.supervision.hooks import ModelDims, build_loss_hooks
+
+        dims = ModelDims(
+            hidden_size=self.model.hidden_size,
+            num_views=len(self.image_keys),
+            tokens_per_image=self.model.backbone.tokens_per_image,
+            state_dim=self.state_dim,
+            action_dim=self.action_dim,
+        )
+        hooks = build_loss_hooks(list(config.loss_hooks), config, dims)
+        for hook in hooks.values():
+            if hasattr(hook, "bind_dataset"):
+                hook.bind_dataset(dataset_meta)
+        return hooks
+
+    # --- LeRobot API -------------------------------------------------------------------------------
+    def get_optim_params(self):
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def reset(self):
+        """Start of an episode: clear the action queue and the recurrent prior of every batch row."""
+        self._queue: deque[Tensor] = deque()
+        self._prior: Tensor | None = None
+        self._batch_size: int | None = None
+        self._warned_write_back = False
+
+    @property
+    def scene_prior(self) -> Tensor | None:
+        """(B, N_prior, D) prior the next chunk starts from; None before the first chunk."""
+        return self._prior
+
+    def _inputs(self, batch: dict, training: bool) -> ModelInputs:
+        return parse_batch(batch, self.image_keys, self.state_dim, self.action_dim, training)
+
+    def _write_back_index(self) -> int:
+        """Key frame matching the executed steps; nearest one (with a warning) if n_action_steps changed."""
+        offsets = list(self.config.key_frame_offsets)
+        n = self.config.n_action_steps
+        if n in offsets:
+            return offsets.index(n)
+        idx = min(range(len(offsets)), key=lambda i: abs(offsets[i] - n))
+        if not self._warned_write_back:
+            logger.warning(
+                "n_action_steps=%d matches no scene key frame %s; writing back key frame %d as the next prior.",
+                n, offsets, offsets[idx],
+            )
+            self._warned_write_back = True
+        return idx
+
+    def _noise(self, b: int, device) -> tuple[Tensor, Tensor]:
+        cfg = self.config
+        a = torch.randn(b, cfg.chunk_size, self.action_dim, device=device)
+        z = torch.randn(b, cfg.num_key_frames, cfg.n_prior_slots, self.model.hidden_size, device=device)
+        return a, z
+
+    def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False):
+        b, device = inp.batch_size, inp.state.device
+        a_noise, z_noise = noise if noise is not None else self._noise(b, device)
+        actions, scene, _ = self.model.sample(
+            inp.images, inp.lang_tokens, inp.lang_mask, prior, inp.state, a_noise, z_noise,
+            recompute_prefix=recompute_prefix,
+        )
+        return actions, scene
+
+    def _inference_prior(self, b: int) -> Tensor:
+        if self.config.prior_mode == "recurrent" and self._prior is not None:
+            return self._prior
+        return self.model.scene_prefix.first_chunk_prior(b)
+
+    def _check_batch_size(self, b: int) -> None:
+        if self._batch_size is None:
+            self._batch_size = b
+        elif b != self._batch_size:
+            raise RuntimeError(
+                f"Batch size changed from {self._batch_size} to {b} without policy.reset(): the recurrent scene "
+                "prior and the action queue are held per batch row. Call policy.reset() at the start of each "
+                "rollout (lerobot-eval does)."
+            )
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], noise=None, **kwargs) -> Tensor:
+        """(B, chunk_size, A) actions from the current prior; does not advance the prior (select_action does)."""
+        inp = self._inputs(batch, training=False)
+        self._check_batch_size(inp.batch_size)
+        actions, _ = self._sample(inp, self._inference_prior(inp.batch_size), noise)
+        return actions
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], noise=None, **kwargs) -> Tensor:
+        inp = self._inputs(batch, training=False)
+        self._check_batch_size(inp.batch_size)
+        if not self._queue:
+            actions, scene = self._sample(inp, self._inference_prior(inp.batch_size), noise)
+            if self.config.prior_mode == "recurrent":
+                # ẑ^(k_K): the scene after the executed steps becomes the next chunk's prior.
+                self._prior = scene[:, self._write_back_index()].clone()
+            self._queue.extend(actions[:, : self.config.n_action_steps].transpose(0, 1))
+        return self._queue.popleft()
+
+    # --- training ----------------------------------------------------------------------------------
+    def _training_prior(self, inp: ModelInputs) -> Tensor:
+        b = inp.batch_size
+        cold = self.model.scene_prefix.first_chunk_prior(b)
+        if self.config.train_prior_mode != "warm" or inp.prev_images is None:
+            return cold
+        # Warm prior: run the deployed path (no grad) on frame t-P; the first chunk of an episode stays cold.
+        prev = ModelInputs(images=inp.prev_images, state=inp.prev_state, lang_tokens=inp.lang_tokens,
+                           lang_mask=inp.lang_mask)
+        with torch.no_grad():
+            _, scene = self._sample(prev, cold)
+        warm = scene[:, self._write_back_index()]
+        return torch.where(inp.prev_is_pad[:, None, None], cold, warm)
+
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        cfg = self.config
+        inp = self._inputs(batch, training=True)
+        prior = self._training_prior(inp)
+        prefix = self.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior)
+        s_p = prefix.s_p
+
+        ctx = None
+        if len(self.loss_hooks):
+            from lerobot_evoscene.supervision.hooks import LossContext
+
+            ctx = LossContext(
+                config=cfg, batch=batch, s_p=s_p, s_obs=prefix.s_obs, image_hidden=prefix.image_hidden,
+                state=inp.state, actions=inp.actions, action_is_pad=inp.action_is_pad, hooks=dict(self.loss_hooks),
+            )
+            for hook in self.loss_hooks.values():
+                hook.prepare(ctx)
+
+        if ctx is not None and ctx.scene_prediction is not None:
+            scene_future = ctx.scene_prediction  # Scene Predictor's ŝ_{t+k_1..k_K}
+        else:
+            # Without a Scene Predictor hook the target is the current scene at every key frame.
+            scene_future = s_p[:, None].expand(-1, cfg.num_key_frames, -1, -1)
+        z0 = standardize(scene_future.float()).detach()  # stop-gradient through the scene target
+
+        b, device = inp.batch_size, inp.state.device
+        tau = sample_time(b, cfg.time_sampling, device)
+        a_noise, z_noise = self._noise(b, device)
+        actions = inp.actions.float()
+        v_a, v_z = self.model.velocity(prefix, inp.state, interpolate(z0, z_noise, tau),
+                                       interpolate(actions, a_noise, tau), tau)
+        keep = (~inp.action_is_pad).float()[..., None]
+        act_err = (v_a - velocity_target(actions, a_noise)) ** 2 * keep
+        act_fm = act_err.sum(dim=(1, 2)) / (keep.sum(dim=(1, 2)) * self.action_dim).clamp(min=1)
+        scene_fm = ((v_z - velocity_target(z0, z_noise)) ** 2).mean(dim=(1, 2, 3))
+        per_sample = act_fm + cfg.lambda_scene_fm * scene_fm
+        logs = {"act_fm": act_fm.mean().item(), "scene_fm": scene_fm.mean().item()}
+
+        if ctx is not None:
+            ctx.tau, ctx.scene_target, ctx.scene_velocity, ctx.action_velocity = tau, z0, v_z, v_a
+            for name, hook in self.loss_hooks.items():
+                term = hook(ctx)
+                per_sample = per_sample + hook.weight * (term if term.ndim else term.expand(b))
+                logs[name] = term.mean().item()
+
+        logs["loss"] = per_sample.mean().item()
+        if reduction == "none":
+            return per_sample, logs
+        return per_sample.mean(), logs
+
+    # --- checkpoints -------------------------------------------------------------------------------
+    def _save_pretrained(self, save_directory: Path, state_dict=None) -> None:
+        super()._save_pretrained(save_directory, state_dict=state_dict)
+        # The tokenizer travels with the checkpoint so the folder is self-contained.
+        name = resolve_tokenizer_name(self.config.tokenizer_name, self.config.pretrained_backbone_path)
+        try:
+            load_tokenizer(name).save_pretrained(str(Path(save_directory) / "tokenizer"))
+        except ValueError as e:
+            logger.warning("Tokenizer not saved with the checkpoint: %s", e)
+
+    @classmethod
+    def _load_as_safetensor(cls, model: "EvoScenePolicy", model_file: str, map_location: str, strict: bool):
+        """Load weights; missing policy weights are an error, training-only weights absent from the model are
+        left out with a log line. Never falls back to random weights."""
+        saved = load_file(model_file, device="cpu")
+        own = model.state_dict()
+        missing = [k for k in own if k not in saved]
+        unexpected = [k for k in saved if k not in own]
+        left_out = [k for k in unexpected if k.startswith(TRAINING_ONLY_PREFIXES)]
+        foreign = [k for k in unexpected if k not in left_out]
+        missing_deploy = [k for k in missing if not k.startswith(TRAINING_ONLY_PREFIXES)]
+        mismatched = [k for k in own if k in saved and own[k].shape != saved[k].shape]
+        if missing_deploy or foreign or mismatched:
+            raise EvoSceneCheckpointError(
+                f"Checkpoint {model_file} does not match the policy built from its config: "
+                f"{len(missing_deploy)} missing (e.g. {missing_deploy[:3]}), {len(foreign)} unknown "
+                f"(e.g. {foreign[:3]}), {len(mismatched)} with other shapes (e.g. {mismatched[:3]}). "
+                "Load it with the config.json saved beside it, or retrain; refusing to use random weights."
+            )
+        missing_hooks = [k for k in missing if k.startswith(TRAINING_ONLY_PREFIXES)]
+        if missing_hooks:
+            logger.warning("Training-only heads not in the checkpoint, freshly initialised: %d tensors "
+                           "(e.g. %s)", len(missing_hooks), missing_hooks[:3])
+        if left_out:
+            heads = sorted({k.split(".")[1] for k in left_out})
+            logger.info("Left out training-only heads %s (%d tensors): not used at deployment.", heads,
+                        len(left_out))
+        model.load_state_dict({k: v for k, v in saved.items() if k in own}, strict=False)
+        return model

@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# Sets up .venv if needed, then runs the whole test suite (extra arguments go to pytest,
+# e.g. `bash scripts/test.sh -m "not slow"` for the fast tests only).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+bash "$ROOT/scripts/setup_env.sh"
+cd "$ROOT"
+export HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 TRANSFORMERS_OFFLINE=1
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+exec "$ROOT/.venv/bin/python" -m pytest "$@"

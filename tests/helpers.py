@@ -1,0 +1,71 @@
+"""Tiny EvoScene policies and synthetic batches for the unit tests (random init, CPU, no downloads)."""
+
+from __future__ import annotations
+
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+
+from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
+
+VIEWS = ("head", "wrist", "external")
+STATE_DIM, ACTION_DIM = 10, 4
+
+
+def tiny_config(**overrides) -> EvoSceneConfig:
+    kw = dict(
+        device="cpu",
+        push_to_hub=False,
+        image_size=56,
+        chunk_size=8,
+        n_action_steps=8,
+        n_obs_slots=2,
+        n_prior_slots=4,
+        vlm_hidden_size=64,
+        vlm_num_layers=2,
+        vlm_num_heads=4,
+        vlm_num_kv_heads=2,
+        vlm_intermediate_size=128,
+        vision_depth=1,
+        vision_hidden_size=32,
+        vision_num_heads=2,
+        vision_intermediate_size=64,
+        expert_width=32,
+        num_inference_steps=3,
+        tokenizer_max_length=12,
+        input_features={
+            **{f"observation.images.{v}": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)) for v in VIEWS},
+            OBS_STATE: PolicyFeature(FeatureType.STATE, (STATE_DIM,)),
+        },
+        output_features={ACTION: PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
+    )
+    kw.update(overrides)
+    return EvoSceneConfig(**kw)
+
+
+def make_batch(cfg: EvoSceneConfig, b: int = 2, seed: int = 0, with_actions: bool = True,
+               time_steps: int | None = None, lang_len: int = 5) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    batch = {}
+    for key in cfg.image_keys:
+        shape = (b, 3, 32, 32) if time_steps is None else (b, time_steps, 3, 32, 32)
+        batch[key] = torch.rand(shape, generator=g)
+    sshape = (b, STATE_DIM) if time_steps is None else (b, time_steps, STATE_DIM)
+    batch[OBS_STATE] = torch.randn(sshape, generator=g)
+    tokens = torch.randint(3, 200, (b, cfg.tokenizer_max_length), generator=g)
+    mask = torch.zeros(b, cfg.tokenizer_max_length, dtype=torch.bool)
+    mask[:, :lang_len] = True
+    batch[OBS_LANGUAGE_TOKENS] = tokens * mask
+    batch[OBS_LANGUAGE_ATTENTION_MASK] = mask
+    if with_actions:
+        batch[ACTION] = torch.randn(b, cfg.chunk_size, ACTION_DIM, generator=g)
+        batch[f"{ACTION}_is_pad"] = torch.zeros(b, cfg.chunk_size, dtype=torch.bool)
+    return batch
+
+
+def fixed_noise(policy, b: int, seed: int = 123):
+    g = torch.Generator().manual_seed(seed)
+    cfg = policy.config
+    a = torch.randn(b, cfg.chunk_size, policy.action_dim, generator=g)
+    z = torch.randn(b, cfg.num_key_frames, cfg.n_prior_slots, policy.model.hidden_size, generator=g)
+    return a, z
