@@ -1,0 +1,1 @@
+"""Command-line tools: deployment export, diagnostics, benchmarks."""
