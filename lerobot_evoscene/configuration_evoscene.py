@@ -53,6 +53,9 @@ class EvoSceneConfig(PreTrainedConfig):
     # --- scene prefix -------------------------------------------------------------------------------
     n_obs_slots: int = 4  # N_obs per view
     n_prior_slots: int = 8  # N_prior
+    # Co-denoise K x N_prior scene tokens with the actions (EvoScene). False drops them from the expert's
+    # suffix (a stateless pi0.5-style baseline: no scene FM, so prior_mode must be "cold").
+    scene_tokens: bool = True
     prior_mode: str = "recurrent"  # inference: "recurrent" writes ẑ^(k_K) back; "cold" = prior-off ablation
     train_prior_mode: str = "cold"  # training: "cold" learned embeddings; "warm" deployed path on frame t-P
 
@@ -92,6 +95,20 @@ class EvoSceneConfig(PreTrainedConfig):
     lambda_rep: float = 0.10
     lambda_pred: float = 0.10
     lambda_scene_fm: float = 0.01
+    # Frozen teacher whose precomputed features the anchors match: "sim_geometry" (rendered depth and camera
+    # parameters) or "hf_depth" (a transformers depth model from a local folder); see lerobot_evoscene.teachers.
+    teacher: str = "sim_geometry"
+    teacher_model_path: str | None = None  # local folder of the depth model, for teacher="hf_depth"
+    # Precomputed teacher features; None -> <dataset root>/teachers/<teacher>.safetensors, written by
+    # `python -m lerobot_evoscene.data.precompute_teachers`.
+    teacher_cache: str | None = None
+    template_bank_size: int = 0  # q_tmpl of g_depth, one per depth patch; 0 -> (image_size/14)^2 (256 at 224 px)
+    scene_decoder_tokens: int = 0  # q_dec of g_3D per view; 0 -> VLM image tokens per view, (image_size/28)^2
+    aux_width: int = 128  # width of g_3D, g_depth and the Scene Predictor
+    aux_num_heads: int = 4
+    decoder_depth: int = 1  # layers of g_3D and of g_depth
+    predictor_depth: int = 2  # layers of the Scene Predictor
+    pred_layer_norm: bool = True  # L_pred on per-token LayerNormed features as L_rep; False: the paper's raw L1
 
     # --- precision ----------------------------------------------------------------------------------
     dtype: str = "float32"  # VLM storage; the action expert always runs in float32
@@ -137,6 +154,10 @@ class EvoSceneConfig(PreTrainedConfig):
                 f"`n_action_steps` ({self.n_action_steps}) is larger than `chunk_size` ({self.chunk_size}): a chunk "
                 "cannot execute more actions than it predicts. Lower n_action_steps or raise chunk_size."
             )
+        if not self.scene_tokens and self.prior_mode == "recurrent":
+            raise EvoSceneConfigError(
+                "`scene_tokens`=false leaves nothing to write back as a prior; set prior_mode=\"cold\" with it."
+            )
         if not self.key_frame_offsets:
             self.key_frame_offsets = default_key_frame_offsets(self.n_action_steps, self.num_key_frames)
         offsets = list(self.key_frame_offsets)
@@ -158,6 +179,31 @@ class EvoSceneConfig(PreTrainedConfig):
         for w in ("lambda_geo", "lambda_rep", "lambda_pred", "lambda_scene_fm"):
             if getattr(self, w) < 0:
                 raise EvoSceneConfigError(f"`{w}` must be >= 0, got {getattr(self, w)}.")
+
+        # --- training-only supervision ----------------------------------------------------------------
+        if len(set(self.loss_hooks)) != len(self.loss_hooks):
+            raise EvoSceneConfigError(f"`loss_hooks` {self.loss_hooks} names a hook twice; list each hook once.")
+        if not self.teacher:
+            raise EvoSceneConfigError("`teacher` is empty; use 'sim_geometry' or 'hf_depth'.")
+        for name in ("template_bank_size", "scene_decoder_tokens"):
+            n = getattr(self, name)
+            if n < 0 or math.isqrt(n) ** 2 != n:
+                raise EvoSceneConfigError(
+                    f"`{name}` must be a perfect square (a square patch grid, e.g. 256 = 16x16) or 0 for the "
+                    f"policy's own patch grid; got {n}."
+                )
+        for name in ("aux_width", "aux_num_heads", "decoder_depth", "predictor_depth"):
+            if getattr(self, name) <= 0:
+                raise EvoSceneConfigError(f"`{name}` must be positive, got {getattr(self, name)}.")
+        if self.aux_width % self.aux_num_heads:
+            raise EvoSceneConfigError(
+                f"`aux_width` ({self.aux_width}) must be divisible by `aux_num_heads` ({self.aux_num_heads})."
+            )
+        if self.teacher == "hf_depth" and self.loss_hooks and not self.teacher_model_path:
+            raise EvoSceneConfigError(
+                "teacher='hf_depth' needs `teacher_model_path`, a local folder with a transformers depth model "
+                "(e.g. Depth Anything saved with save_pretrained); nothing is downloaded."
+            )
 
     def _check_choice(self, name: str, allowed: tuple[str, ...]) -> None:
         value = getattr(self, name)

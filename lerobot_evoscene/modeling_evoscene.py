@@ -111,7 +111,7 @@ class EvoScenePolicy(PreTrainedPolicy):
     def _noise(self, b: int, device) -> tuple[Tensor, Tensor]:
         cfg = self.config
         a = torch.randn(b, cfg.chunk_size, self.action_dim, device=device)
-        z = torch.randn(b, cfg.num_key_frames, cfg.n_prior_slots, self.model.hidden_size, device=device)
+        z = torch.randn(b, self.model.num_scene_frames, cfg.n_prior_slots, self.model.hidden_size, device=device)
         return a, z
 
     def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False):
@@ -194,7 +194,7 @@ class EvoScenePolicy(PreTrainedPolicy):
             scene_future = ctx.scene_prediction  # Scene Predictor's ŝ_{t+k_1..k_K}
         else:
             # Without a Scene Predictor hook the target is the current scene at every key frame.
-            scene_future = s_p[:, None].expand(-1, cfg.num_key_frames, -1, -1)
+            scene_future = s_p[:, None].expand(-1, self.model.num_scene_frames, -1, -1)
         z0 = standardize(scene_future.float()).detach()  # stop-gradient through the scene target
 
         b, device = inp.batch_size, inp.state.device
@@ -206,7 +206,10 @@ class EvoScenePolicy(PreTrainedPolicy):
         keep = (~inp.action_is_pad).float()[..., None]
         act_err = (v_a - velocity_target(actions, a_noise)) ** 2 * keep
         act_fm = act_err.sum(dim=(1, 2)) / (keep.sum(dim=(1, 2)) * self.action_dim).clamp(min=1)
-        scene_fm = ((v_z - velocity_target(z0, z_noise)) ** 2).mean(dim=(1, 2, 3))
+        if self.model.num_scene_frames:
+            scene_fm = ((v_z - velocity_target(z0, z_noise)) ** 2).mean(dim=(1, 2, 3))
+        else:
+            scene_fm = torch.zeros_like(act_fm)
         per_sample = act_fm + cfg.lambda_scene_fm * scene_fm
         logs = {"act_fm": act_fm.mean().item(), "scene_fm": scene_fm.mean().item()}
 

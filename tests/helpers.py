@@ -67,5 +67,5 @@ def fixed_noise(policy, b: int, seed: int = 123):
     g = torch.Generator().manual_seed(seed)
     cfg = policy.config
     a = torch.randn(b, cfg.chunk_size, policy.action_dim, generator=g)
-    z = torch.randn(b, cfg.num_key_frames, cfg.n_prior_slots, policy.model.hidden_size, generator=g)
+    z = torch.randn(b, policy.model.num_scene_frames, cfg.n_prior_slots, policy.model.hidden_size, generator=g)
     return a, z

@@ -201,3 +201,19 @@ def test_warm_prior_training_uses_previous_frame_and_cold_first_chunk():
     assert not torch.allclose(prior[1], cold[1])
     loss, _ = p.forward(batch)
     loss.backward()
+
+
+def test_scene_tokens_off_is_a_stateless_baseline():
+    from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
+
+    with pytest.raises(EvoSceneConfigError, match="prior_mode"):
+        tiny_config(scene_tokens=False)
+    p = build(scene_tokens=False, prior_mode="cold")
+    assert p.model.n_scene_tokens == 0
+    p.train()
+    loss, logs = p.forward(make_batch(p.config))
+    loss.backward()
+    assert logs["scene_fm"] == 0.0
+    p.eval()
+    assert p.select_action(make_batch(p.config, with_actions=False)).shape == (2, 4)
+    assert p.scene_prior is None

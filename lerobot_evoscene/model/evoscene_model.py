@@ -84,7 +84,8 @@ class EvoSceneModel(nn.Module):
             intermediate_size=cfg.expert_intermediate_size or 4 * w, rope_theta=dims.rope_theta,
             rms_norm_eps=dims.rms_norm_eps, min_period=cfg.min_period, max_period=cfg.max_period,
         )
-        self.n_scene_tokens = cfg.num_key_frames * cfg.n_prior_slots
+        self.num_scene_frames = cfg.num_key_frames if cfg.scene_tokens else 0
+        self.n_scene_tokens = self.num_scene_frames * cfg.n_prior_slots
         self.state_in = nn.Linear(state_dim, w)
         self.action_in = nn.Linear(action_dim, w)
         self.scene_in = nn.Linear(d, w)  # D-wide standardized scene space -> expert width
