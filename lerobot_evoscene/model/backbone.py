@@ -155,7 +155,10 @@ class QwenVLBackbone(nn.Module):
 
     @property
     def embedding_std(self) -> float:
-        return float(self.vlm.language_model.embed_tokens.weight.detach().float().std())
+        weight = self.vlm.language_model.embed_tokens.weight
+        if weight.is_meta:  # shape-only construction: use the init scale
+            return float(self.vlm.config.text_config.initializer_range)
+        return float(weight.detach().float().std())
 
     def forward_prefix(
         self, embeds: torch.Tensor, mask: torch.Tensor, position_ids: torch.Tensor

@@ -1,0 +1,63 @@
+"""The lerobot-train presets parse, and the paper preset's architecture fits together at full size."""
+
+import json
+from pathlib import Path
+
+import draccus
+import pytest
+import torch
+from helpers import tiny_config
+from lerobot.configs.train import TrainPipelineConfig
+
+from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
+from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+
+PRESETS = sorted((Path(__file__).parents[1] / "policy_configs").glob("*.json"))
+
+
+@pytest.mark.parametrize("path", PRESETS, ids=lambda p: p.name)
+def test_preset_parses_as_a_train_config(path):
+    cfg = draccus.parse(TrainPipelineConfig, config_path=str(path), args=["--dataset.repo_id=local/x"])
+    assert isinstance(cfg.policy, EvoSceneConfig)
+    assert cfg.policy.push_to_hub is False
+
+
+def test_tiny_and_paper_presets_exist():
+    names = [p.name for p in PRESETS]
+    assert any("tiny" in n for n in names) and "evoscene_paper.json" in names
+
+
+def test_paper_preset_matches_appendix_a_and_builds_at_full_size():
+    fields = json.loads((PRESETS[0].parent / "evoscene_paper.json").read_text())["policy"]
+    assert (fields["n_obs_slots"], fields["n_prior_slots"], fields["num_key_frames"], fields["chunk_size"]) == (8, 16, 3, 50)
+    assert (fields["image_size"], fields["num_inference_steps"], fields["optimizer_lr"]) == (224, 10, 1e-4)
+    assert (fields["lambda_geo"], fields["lambda_rep"], fields["lambda_pred"], fields["lambda_scene_fm"]) == (0.04, 0.10, 0.10, 0.01)
+    # Qwen2.5-VL-3B's dimensions, random init on the meta device: checks head_dim / KV-head compatibility
+    # of the expert with the VLM without any weights.
+    sizes = dict(pretrained_backbone_path=None, vlm_hidden_size=2048, vlm_num_layers=36, vlm_num_heads=16,
+                 vlm_num_kv_heads=2, vlm_intermediate_size=11008, vlm_vocab_size=151936, vision_depth=32,
+                 vision_hidden_size=1280, vision_num_heads=16, vision_intermediate_size=3420)
+    keep = {k: v for k, v in fields.items() if k not in ("type", "device", "pretrained_backbone_path", "dtype")}
+    cfg = tiny_config(**{**keep, **sizes})
+    with torch.device("meta"):
+        policy = EvoScenePolicy(cfg)
+    expert = policy.model.expert
+    assert len(expert.layers) == 36 and expert.width == 768
+    assert expert.config.head_dim == 128 and expert.config.num_key_value_heads == 2
+    n_vlm = sum(p.numel() for p in policy.model.backbone.parameters())
+    n_expert = sum(p.numel() for p in expert.parameters())
+    assert 3.0e9 < n_vlm < 4.5e9 and 2e8 < n_expert < 6e8, (n_vlm, n_expert)
+
+
+@pytest.mark.parametrize("field,value,needle", [
+    ("n_action_steps", 99, "n_action_steps"),
+    ("key_frame_offsets", [3, 2, 8], "key_frame_offsets"),
+    ("key_frame_offsets", [2, 4, 20], "key_frame_offsets"),
+    ("image_size", 100, "image_size"),
+    ("backbone", "llava", "backbone"),
+    ("prior_mode", "sometimes", "prior_mode"),
+    ("n_obs_steps", 2, "n_obs_steps"),
+])
+def test_bad_config_values_name_the_field(field, value, needle):
+    with pytest.raises(EvoSceneConfigError, match=needle):
+        tiny_config(**{field: value})
