@@ -91,7 +91,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         return self._prior
 
     def _inputs(self, batch: dict, training: bool) -> ModelInputs:
-        return parse_batch(batch, self.image_keys, self.state_dim, self.action_dim, training)
+        return parse_batch(batch, self.image_keys, self.state_dim, self.action_dim, training,
+                           known_keys=set(self.config.input_features))
 
     def _write_back_index(self) -> int:
         """Key frame matching the executed steps; nearest one (with a warning) if n_action_steps changed."""

@@ -11,6 +11,7 @@ from lerobot.processor.factory import make_default_policy_processor_steps, make_
 from lerobot.processor.tokenizer_processor import TokenizerProcessorStep
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
+from lerobot_evoscene.model.inputs import EvoSceneInputError
 from lerobot_evoscene.model.tokenizer import load_tokenizer, resolve_tokenizer_name
 
 
@@ -26,9 +27,12 @@ class EvoSceneTokenizerStep(TokenizerProcessorStep):
             super().__post_init__()
 
     def get_task(self, transition):
-        task = super().get_task(transition)
+        try:
+            task = super().get_task(transition)
+        except (KeyError, ValueError):
+            task = None
         if task is None:
-            raise ValueError(
+            raise EvoSceneInputError(
                 "EvoScene needs a language instruction under the batch key 'task' (a string or a list of "
                 "strings, one per row); none was found. Datasets provide it per frame; envs through "
                 "`task_description`."

@@ -37,6 +37,11 @@ def _require(batch: dict, key: str, hint: str):
     if key not in batch or batch[key] is None:
         present = sorted(k for k in batch if isinstance(k, str))
         raise EvoSceneInputError(f"Batch lacks `{key}`. {hint} Keys present: {present}.")
+    if not torch.is_tensor(batch[key]):
+        raise EvoSceneInputError(
+            f"`{key}` must be a torch.Tensor, got {type(batch[key]).__name__}. Run the batch through the "
+            "policy's preprocessor, which converts and batches observations."
+        )
     return batch[key]
 
 
@@ -69,8 +74,20 @@ def _check_finite(x: torch.Tensor, key: str, batch: dict) -> None:
     )
 
 
+def _is_camera_key(key) -> bool:
+    return isinstance(key, str) and key.startswith("observation.image") and not key.endswith("_is_pad")
+
+
 def parse_batch(batch: dict, image_keys: list[str], state_dim: int, action_dim: int,
-                training: bool) -> ModelInputs:
+                training: bool, known_keys: set[str] | None = None) -> ModelInputs:
+    """`known_keys`: every input feature of the config; a camera key outside it is refused."""
+    if known_keys is not None:
+        extra = sorted(k for k in batch if _is_camera_key(k) and k not in known_keys)
+        if extra:
+            raise EvoSceneInputError(
+                f"Batch has camera key(s) {extra} the policy was not configured with (known cameras: "
+                f"{sorted(k for k in known_keys if _is_camera_key(k))}). Rename them with --rename_map, or drop them."
+            )
     images, prev_images = [], []
     for key in image_keys:
         img = _require(batch, key, "A camera the policy was trained with is missing: check the env/dataset "
@@ -82,7 +99,7 @@ def parse_batch(batch: dict, image_keys: list[str], state_dim: int, action_dim: 
                 "preprocessor (lerobot-train/eval convert uint8 frames to float)."
             )
         cur, first = _split_time(img, 3, key)
-        if cur.shape[-3] != 3:
+        if cur.shape[-3] != 3 or min(cur.shape[-2:]) < 2:
             raise EvoSceneInputError(f"`{key}` must be channel-first RGB (B, 3, H, W); got shape {tuple(img.shape)}.")
         _check_finite(cur, key, batch)
         images.append(cur)
@@ -105,6 +122,12 @@ def parse_batch(batch: dict, image_keys: list[str], state_dim: int, action_dim: 
                                                   "tokenizes the `task` string.")
     mask = _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "Run the batch through the EvoScene preprocessor.")
 
+    if (not torch.is_tensor(tokens) or not torch.is_tensor(mask) or tokens.ndim != 2 or tokens.shape != mask.shape
+            or tokens.shape[0] != b or tokens.is_floating_point()):
+        raise EvoSceneInputError(
+            f"`{OBS_LANGUAGE_TOKENS}` and `{OBS_LANGUAGE_ATTENTION_MASK}` must be integer/bool tensors of one shape "
+            f"(B={b}, L); got {getattr(tokens, 'shape', type(tokens))} and {getattr(mask, 'shape', type(mask))}."
+        )
     out = ModelInputs(images=images, state=state, lang_tokens=tokens.long(), lang_mask=mask.bool())
     if prev_state is not None and all(p is not None for p in prev_images):
         out.prev_images, out.prev_state = prev_images, prev_state
