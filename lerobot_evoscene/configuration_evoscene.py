@@ -199,6 +199,11 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 f"`aux_width` ({self.aux_width}) must be divisible by `aux_num_heads` ({self.aux_num_heads})."
             )
+        if "pred" in self.loss_hooks and not self.scene_tokens:
+            raise EvoSceneConfigError(
+                "`loss_hooks` has 'pred' but `scene_tokens`=false: the Scene Predictor's targets train the "
+                "expert's scene tokens. Drop 'pred' or set scene_tokens=true."
+            )
         if self.teacher == "hf_depth" and self.loss_hooks and not self.teacher_model_path:
             raise EvoSceneConfigError(
                 "teacher='hf_depth' needs `teacher_model_path`, a local folder with a transformers depth model "

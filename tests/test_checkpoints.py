@@ -113,3 +113,22 @@ def test_incompatible_checkpoint_is_refused_not_randomised(tmp_path):
     deeper = tiny_config(vlm_num_layers=3)  # extra layers would be missing from the file
     with pytest.raises(EvoSceneCheckpointError, match="missing"):
         EvoScenePolicy.from_pretrained(src, config=deeper)
+
+
+def test_training_noise_stream_resumes_from_a_training_checkpoint(tmp_path):
+    cfg = tiny_config()
+    torch.manual_seed(0)
+    policy = EvoScenePolicy(cfg)
+    policy.train()
+    batch = make_batch(cfg)
+    policy.forward(batch)  # advance the noise stream
+    policy.save_pretrained(tmp_path / "ckpt")
+    assert (tmp_path / "ckpt" / "training_rng_state.safetensors").is_file()
+    expected, _ = policy.forward(batch)
+    loaded = EvoScenePolicy.from_pretrained(tmp_path / "ckpt")
+    loaded.train()
+    resumed, _ = loaded.forward(batch)
+    torch.testing.assert_close(resumed, expected)
+    loaded.eval()
+    loaded.save_pretrained(tmp_path / "deploy")  # eval-mode saves (exports) carry no training state
+    assert not (tmp_path / "deploy" / "training_rng_state.safetensors").exists()

@@ -148,7 +148,7 @@ def test_forward_returns_loss_and_float_terms_and_masks_padding():
     p = build()
     p.train()
     batch = make_batch(p.config, b=2)
-    torch.manual_seed(7)
+    p.reseed_training_noise(7)
     loss, logs = p.forward(batch)
     assert loss.requires_grad and torch.isfinite(loss)
     assert {"act_fm", "scene_fm"} <= set(logs) and all(isinstance(v, float) for v in logs.values())
@@ -156,7 +156,7 @@ def test_forward_returns_loss_and_float_terms_and_masks_padding():
     padded = dict(batch)
     padded["action_is_pad"] = batch["action_is_pad"].clone()
     padded["action_is_pad"][:, -3:] = True
-    torch.manual_seed(7)
+    p.reseed_training_noise(7)
     l1, _ = p.forward(padded)
     original = p.model.velocity
 
@@ -165,7 +165,7 @@ def test_forward_returns_loss_and_float_terms_and_masks_padding():
         return torch.cat([v_a[:, :-3], v_a[:, -3:] + 1000.0], dim=1), v_z
 
     p.model.velocity = corrupt_padded
-    torch.manual_seed(7)
+    p.reseed_training_noise(7)
     l2, _ = p.forward(padded)
     del p.model.velocity
     torch.testing.assert_close(l1, l2)
@@ -180,7 +180,7 @@ def test_training_reduces_loss_on_a_fixed_batch():
     opt = torch.optim.AdamW(p.get_optim_params(), lr=3e-3)
     losses = []
     for step in range(30):
-        torch.manual_seed(step % 3)
+        p.reseed_training_noise(step % 3)
         loss, _ = p.forward(batch)
         opt.zero_grad()
         loss.backward()

@@ -7,12 +7,13 @@ from collections.abc import Callable
 import torch
 
 
-def sample_time(batch_size: int, mode: str, device: torch.device) -> torch.Tensor:
+def sample_time(batch_size: int, mode: str, device: torch.device,
+                generator: torch.Generator | None = None) -> torch.Tensor:
+    u = torch.rand(batch_size, device=device, generator=generator)
     if mode == "uniform":
-        return torch.rand(batch_size, device=device)
-    # pi0.5 recipe: Beta(1.5, 1) biased towards noisy times, kept off the endpoints
-    beta = torch.distributions.Beta(torch.tensor(1.5, device=device), torch.tensor(1.0, device=device))
-    return beta.sample((batch_size,)) * 0.999 + 0.001
+        return u
+    # pi0.5 recipe: Beta(1.5, 1) biased towards noisy times, kept off the endpoints. Beta(a, 1) = U^(1/a).
+    return u.pow(1 / 1.5) * 0.999 + 0.001
 
 
 def interpolate(x0: torch.Tensor, noise: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
