@@ -5,5 +5,6 @@ env type. It stays light: models, mujoco and transformers load only when used.
 """
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
+from lerobot_evoscene.envs import EvoSceneFetchEnvConfig
 
-__all__ = ["EvoSceneConfig"]
+__all__ = ["EvoSceneConfig", "EvoSceneFetchEnvConfig"]

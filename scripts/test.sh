@@ -7,4 +7,7 @@ bash "$ROOT/scripts/setup_env.sh"
 cd "$ROOT"
 export HF_HUB_OFFLINE=1 HF_DATASETS_OFFLINE=1 TRANSFORMERS_OFFLINE=1
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
+# Idle OpenMP threads sleep instead of spinning: with 2 cores shared by envs, loaders and torch, spinning
+# threads slow training steps by an order of magnitude.
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
 exec "$ROOT/.venv/bin/python" -m pytest "$@"

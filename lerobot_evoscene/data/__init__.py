@@ -1,0 +1,1 @@
+"""Demonstration recording into LeRobotDatasets, and teacher-feature precomputation."""

@@ -1,0 +1,160 @@
+"""Record scripted-expert demonstrations of an EvoScene Fetch task into a local LeRobotDataset v3.
+
+    python -m lerobot_evoscene.data.record_suite --root DIR --repo-id local/pick_place \
+        --task pick_place --episodes 50 --seed 0 [--randomized] [--overwrite] [--resolution 96]
+
+Keys (see ``lerobot_evoscene.data.keys``): ``observation.images.{head,wrist,external}`` (video),
+``observation.state`` float32 (10,), ``action`` float32 (4,), and teacher data
+``teacher.{depth,intrinsics,extrinsics}.<view>``. Read videos back with ``video_backend="pyav"``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+from lerobot_evoscene.data.keys import (  # noqa: E402
+    ACTION_DIM,
+    ACTION_KEY,
+    ACTION_NAMES,
+    STATE_DIM,
+    STATE_KEY,
+    STATE_NAMES,
+    VIEWS,
+    depth_key,
+    extrinsics_key,
+    image_key,
+    intrinsics_key,
+)
+from lerobot_evoscene.data.recording import RecordReport, create_dataset, prepare_root, record_episodes  # noqa: E402
+from lerobot_evoscene.envs.tasks import TASK_NAMES, make_task  # noqa: E402
+
+FPS = 25  # EvoSceneFetchEnv.metadata["render_fps"]
+ROBOT_TYPE = "fetch"
+logger = logging.getLogger(__name__)
+
+
+def suite_features(resolution: int, teacher: bool = True) -> dict:
+    r = resolution
+    feats = {
+        image_key(v): {"dtype": "video", "shape": (r, r, 3), "names": ["height", "width", "channels"]}
+        for v in VIEWS
+    }
+    feats[STATE_KEY] = {"dtype": "float32", "shape": (STATE_DIM,), "names": list(STATE_NAMES)}
+    feats[ACTION_KEY] = {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)}
+    if teacher:
+        for v in VIEWS:
+            feats[depth_key(v)] = {"dtype": "float32", "shape": (r, r), "names": ["height", "width"]}
+            feats[intrinsics_key(v)] = {
+                "dtype": "float32", "shape": (9,), "names": [f"k{i}{j}" for i in range(3) for j in range(3)],
+            }  # fmt: skip
+            feats[extrinsics_key(v)] = {
+                "dtype": "float32", "shape": (16,), "names": [f"t{i}{j}" for i in range(4) for j in range(4)],
+            }  # fmt: skip
+    return feats
+
+
+def suite_frame(obs: dict, action: np.ndarray, teacher: dict | None) -> dict:
+    frame = {image_key(v): obs["pixels"][v] for v in VIEWS}
+    frame[STATE_KEY] = np.asarray(obs["agent_pos"], dtype=np.float32)
+    frame[ACTION_KEY] = np.asarray(action, dtype=np.float32)
+    if teacher is not None:
+        for v in VIEWS:
+            frame[depth_key(v)] = teacher[v]["depth"]
+            frame[intrinsics_key(v)] = teacher[v]["intrinsics"].reshape(9)
+            frame[extrinsics_key(v)] = teacher[v]["extrinsics"].reshape(16)
+    return frame
+
+
+def record_suite_report(
+    root: str | Path,
+    repo_id: str,
+    task: str,
+    episodes: int,
+    seed: int = 0,
+    randomized: bool = False,
+    resolution: int = 96,
+    overwrite: bool = False,
+    teacher: bool = True,
+    episode_length: int | None = None,
+) -> RecordReport:
+    from lerobot_evoscene.envs.experts import run_expert_episode
+    from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
+
+    make_task(task)  # validates the name before anything touches the disk
+    if isinstance(resolution, bool) or not isinstance(resolution, int) or resolution <= 0:
+        raise ValueError(f"--resolution must be a positive int (pixels per side, e.g. 96), got {resolution!r}.")
+    root = prepare_root(root, overwrite)
+    env = EvoSceneFetchEnv(task, resolution=resolution, randomized=randomized, episode_length=episode_length)
+    try:
+        dataset = create_dataset(root, repo_id, FPS, suite_features(resolution, teacher), ROBOT_TYPE)
+
+        def run(s: int, add) -> bool:
+            def on_step(obs, act, info):
+                add(suite_frame(obs, act, env.teacher_frame() if teacher else None))
+
+            ok, _ = run_expert_episode(env, s, on_step)
+            return ok
+
+        try:
+            return record_episodes(
+                dataset, run, episodes=episodes, seed=seed, task=env.task_description, desc=f"record {task}"
+            )
+        finally:
+            dataset.finalize()
+    finally:
+        env.close()
+
+
+def record_suite(
+    root: str | Path,
+    repo_id: str,
+    task: str,
+    episodes: int,
+    seed: int = 0,
+    randomized: bool = False,
+    resolution: int = 96,
+    overwrite: bool = False,
+    teacher: bool = True,
+    episode_length: int | None = None,
+) -> Path:
+    """Record ``episodes`` successful expert episodes of ``task``; returns the dataset root."""
+    report = record_suite_report(
+        root, repo_id, task, episodes, seed, randomized, resolution, overwrite, teacher, episode_length
+    )
+    logger.info(report.summary())
+    return report.root
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--root", required=True, help="dataset directory to create")
+    p.add_argument("--repo-id", required=True, help="dataset name, e.g. local/pick_place")
+    p.add_argument("--task", required=True, choices=TASK_NAMES)
+    p.add_argument("--episodes", type=int, required=True)
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode; later ones use seed+1, ...")
+    p.add_argument("--randomized", action="store_true", help="wider placement ranges (Rand setting)")
+    p.add_argument("--overwrite", action="store_true", help="delete an existing dataset at --root first")
+    p.add_argument("--resolution", type=int, default=96)
+    p.add_argument("--no-teacher", action="store_true", help="skip depth and camera geometry")
+    p.add_argument("--episode-length", type=int, default=None)
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        report = record_suite_report(
+            a.root, a.repo_id, a.task, a.episodes, a.seed, a.randomized, a.resolution, a.overwrite,
+            not a.no_teacher, a.episode_length,
+        )  # fmt: skip
+    except (FileExistsError, ValueError) as e:
+        p.error(str(e))
+    print(report.summary())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,180 @@
+"""Recorder round trips through real LeRobotDatasets (video + parquet), read back as training reads them."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from lerobot_evoscene.data.keys import (  # noqa: E402
+    VIEWS,
+    depth_key,
+    extrinsics_key,
+    image_key,
+    intrinsics_key,
+    teacher_keys,
+)
+from lerobot_evoscene.data.record_suite import record_suite, record_suite_report  # noqa: E402
+from lerobot_evoscene.envs import EvoSceneFetchEnvConfig  # noqa: E402
+
+RES = 64
+
+
+@pytest.fixture(scope="module")
+def suite_ds(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rec") / "pick_place"
+    report = record_suite_report(root, "local/test_pick_place", "pick_place", episodes=2, seed=7, resolution=RES)
+    return root, report
+
+
+def test_report_and_layout(suite_ds):
+    root, report = suite_ds
+    assert report.episodes == 2 and report.frames > 40 and report.seeds[:1] == [7]
+    assert (root / "meta" / "info.json").exists()
+    for v in VIEWS:
+        assert list((root / "videos" / image_key(v)).rglob("*.mp4"))
+
+
+def test_round_trip_with_future_frames_and_padding(suite_ds):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root, report = suite_ds
+    fps = 25
+    deltas = {
+        image_key("head"): [0.0, 4 / fps],
+        "observation.state": [0.0, 1 / fps],
+        "action": [i / fps for i in range(8)],
+    }
+    ds = LeRobotDataset("local/test_pick_place", root=root, delta_timestamps=deltas, video_backend="pyav")
+    assert ds.num_episodes == 2 and len(ds) == report.frames and ds.fps == fps
+    first = ds[0]
+    assert first[image_key("head")].shape == (2, 3, RES, RES)
+    assert first[image_key("wrist")].shape == (3, RES, RES)
+    assert first["observation.state"].shape == (2, 10)
+    assert first["action"].shape == (8, 4)
+    assert not first["action_is_pad"].any()
+    assert first["task"] == "pick up the red block and place it on the green marker"
+    # The last frame of episode 0: every future step is padding.
+    last0 = int(ds.meta.episodes[0]["dataset_to_index"]) - 1
+    last = ds[last0]
+    assert last["episode_index"].item() == 0 and ds[last0 + 1]["episode_index"].item() == 1
+    assert last["action_is_pad"].tolist() == [False] + [True] * 7
+    assert last[f"{image_key('head')}_is_pad"].tolist() == [False, True]
+    # Frames decode to real images (not black) in [0, 1].
+    img = first[image_key("external")]
+    assert 0.0 <= img.min() and img.max() <= 1.0 and img.std() > 0.02
+    # Future frame differs from the present one: the arm moves.
+    assert (first[image_key("head")][1] - first[image_key("head")][0]).abs().mean() > 1e-3
+
+
+def test_teacher_keys_round_trip_and_match_env(suite_ds):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
+
+    root, _ = suite_ds
+    ds = LeRobotDataset("local/test_pick_place", root=root, video_backend="pyav")
+    assert not any(k.startswith("observation.") for k in teacher_keys())
+    assert set(teacher_keys()) <= set(ds.features)
+    item = ds[0]
+    env = EvoSceneFetchEnv("pick_place", resolution=RES)
+    env.reset(seed=7)  # the first recorded episode's seed
+    tf = env.teacher_frame()
+    for v in VIEWS:
+        d = item[depth_key(v)].numpy()
+        assert d.shape == (RES, RES) and d.dtype == np.float32 and 0 < d.min() and d.max() <= 10.0
+        np.testing.assert_allclose(d, tf[v]["depth"], atol=1e-5)
+        np.testing.assert_allclose(item[intrinsics_key(v)].numpy(), tf[v]["intrinsics"].reshape(9), atol=1e-5)
+        np.testing.assert_allclose(item[extrinsics_key(v)].numpy(), tf[v]["extrinsics"].reshape(16), atol=1e-5)
+    env.close()
+
+
+def test_dataset_keys_match_env_config(suite_ds):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.envs.utils import env_to_policy_features
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    root, _ = suite_ds
+    meta = LeRobotDatasetMetadata("local/test_pick_place", root=root)
+    from_ds = dataset_to_policy_features(meta.features)
+    from_env = env_to_policy_features(EvoSceneFetchEnvConfig(task="pick_place", resolution=RES))
+    assert {k: (f.type, f.shape) for k, f in from_ds.items()} == {k: (f.type, f.shape) for k, f in from_env.items()}
+
+
+def test_refuses_to_overwrite_unless_asked(suite_ds, tmp_path):
+    root, _ = suite_ds
+    with pytest.raises(FileExistsError, match="already exists. Pass --overwrite"):
+        record_suite(root, "local/x", "pick_place", episodes=1)
+    target = tmp_path / "again"
+    target.mkdir()
+    (target / "stale.txt").write_text("old")
+    out = record_suite(target, "local/x", "push", episodes=1, resolution=32, overwrite=True, teacher=False)
+    assert out == target and not (target / "stale.txt").exists() and (target / "meta" / "info.json").exists()
+
+
+def test_failed_expert_episodes_are_not_written(tmp_path):
+    # Three steps are too few for any expert: every attempt fails, nothing is saved, the error says so.
+    with pytest.raises(RuntimeError, match=r"succeeded on only 0 of 12 attempts"):
+        record_suite(tmp_path / "fail", "local/f", "stack", episodes=1, resolution=16, episode_length=3, teacher=False)
+    assert not list((tmp_path / "fail").rglob("*.mp4"))
+    assert not list((tmp_path / "fail").glob("data/**/*.parquet"))
+
+
+def test_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="Unknown EvoScene task 'jump'"):
+        record_suite(tmp_path / "a", "local/a", "jump", episodes=1)
+    with pytest.raises(ValueError, match="--resolution must be a positive int"):
+        record_suite(tmp_path / "b", "local/b", "push", episodes=1, resolution=0)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_cli_rejects_existing_root_and_unknown_task(suite_ds):
+    root, _ = suite_ds
+    cmd = [sys.executable, "-m", "lerobot_evoscene.data.record_suite", "--repo-id", "local/x", "--episodes", "1"]
+    cwd = Path(__file__).resolve().parents[1]
+    r = subprocess.run([*cmd, "--root", str(root), "--task", "push"], capture_output=True, text=True, cwd=cwd)
+    assert r.returncode == 2 and "--overwrite" in r.stderr
+    r = subprocess.run([*cmd, "--root", str(root) + "_n", "--task", "lift"], capture_output=True, text=True, cwd=cwd)
+    assert r.returncode == 2 and "invalid choice: 'lift'" in r.stderr and "pick_place" in r.stderr
+
+
+def test_metaworld_features_match_lerobot_metaworld_env():
+    from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig
+    from lerobot.envs.utils import env_to_policy_features
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    from lerobot_evoscene.data.record_metaworld import metaworld_features
+
+    from_env = env_to_policy_features(MetaworldEnvConfig(task="door-open-v3"))
+    from_ds = dataset_to_policy_features(metaworld_features())
+    assert {k: (f.type, f.shape) for k, f in from_ds.items()} == {k: (f.type, f.shape) for k, f in from_env.items()}
+
+
+def test_metaworld_unknown_task(tmp_path):
+    from lerobot_evoscene.data.record_metaworld import record_metaworld
+
+    with pytest.raises(ValueError, match=r"Unknown Meta-World task\(s\) \['door-open'\].*door-open-v3"):
+        record_metaworld(tmp_path / "mw", "local/mw", "door-open", episodes=1)
+
+
+@pytest.mark.slow
+def test_metaworld_round_trip(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_evoscene.data.record_metaworld import record_metaworld_report
+
+    report = record_metaworld_report(tmp_path / "mw", "local/mw", "reach-v3", episodes=1, seed=0)
+    assert report.episodes == 1 and 0 < report.frames < 500
+    deltas = {"action": [0, 1 / 80]}
+    ds = LeRobotDataset("local/mw", root=tmp_path / "mw", video_backend="pyav", delta_timestamps=deltas)
+    item = ds[0]
+    assert item["observation.image"].shape == (3, 480, 480)
+    assert item["observation.state"].shape == (4,) and item["action"].shape == (2, 4)
+    assert item["task"]
