@@ -136,11 +136,22 @@ class PushExpert:
         return action(move, CLOSE)
 
 
+class ReachExpert:
+    """Straight to a point just above the marker."""
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, env) -> np.ndarray:
+        return action(toward(env.scene.grip_pos(), env.task_obj.target(), gain=8.0), CLOSE)
+
+
 EXPERTS = {
     "pick_place": PickPlaceExpert,
     "push": PushExpert,
     "stack": StackExpert,
     "cue_goal": CueGoalExpert,
+    "reach": ReachExpert,
 }
 
 

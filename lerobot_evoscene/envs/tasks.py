@@ -195,7 +195,36 @@ class CueGoalTask(Task):
         return on[self.cue], any(on.values())
 
 
-TASKS: dict[str, type[Task]] = {t.name: t for t in (PickPlaceTask, PushTask, StackTask, CueGoalTask)}
+class ReachTask(Task):
+    """One stage, one marker: the quickest visual task to learn from scratch (the CPU demo's default)."""
+
+    name = "reach"
+    instruction = "move the gripper down onto the green marker"
+    max_episode_steps = 50
+    goal_range = Ranges(0.10, 0.15)
+    reach_height = TABLE_TOP_Z + 0.06  # fingertips just above the marker
+    radius = 0.04
+
+    def scene_spec(self):
+        from lerobot_evoscene.envs.fetch_scene import Marker, SceneSpec
+
+        return SceneSpec(markers=(Marker("goal", GREEN),))
+
+    def reset(self, scene, rng, randomized):
+        self.goal_xy = sample_xy(rng, GRIP_START_XY, self.goal_range.pick(randomized), [GRIP_START_XY], 0.05)
+        scene.set_marker_xy("goal", self.goal_xy)
+
+    def target(self) -> np.ndarray:
+        return np.array([*self.goal_xy, self.reach_height])
+
+    def evaluate(self, scene):
+        ok = bool(np.linalg.norm(scene.grip_pos() - self.target()) < self.radius)
+        return ok, ok
+
+
+TASKS: dict[str, type[Task]] = {
+    t.name: t for t in (PickPlaceTask, PushTask, StackTask, CueGoalTask, ReachTask)
+}
 TASK_NAMES: tuple[str, ...] = tuple(TASKS)
 
 
