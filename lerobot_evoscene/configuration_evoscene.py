@@ -104,7 +104,7 @@ class EvoSceneConfig(PreTrainedConfig):
     teacher_cache: str | None = None
     template_bank_size: int = 0  # q_tmpl of g_depth, one per depth patch; 0 -> (image_size/14)^2 (256 at 224 px)
     scene_decoder_tokens: int = 0  # q_dec of g_3D per view; 0 -> VLM image tokens per view, (image_size/28)^2
-    aux_width: int = 128  # width of g_3D, g_depth and the Scene Predictor
+    aux_width: int = 0  # width of g_3D, g_depth and the Scene Predictor; 0 -> half the VLM hidden size
     aux_num_heads: int = 4
     decoder_depth: int = 1  # layers of g_3D and of g_depth
     predictor_depth: int = 2  # layers of the Scene Predictor
@@ -192,12 +192,14 @@ class EvoSceneConfig(PreTrainedConfig):
                     f"`{name}` must be a perfect square (a square patch grid, e.g. 256 = 16x16) or 0 for the "
                     f"policy's own patch grid; got {n}."
                 )
-        for name in ("aux_width", "aux_num_heads", "decoder_depth", "predictor_depth"):
+        for name in ("aux_num_heads", "decoder_depth", "predictor_depth"):
             if getattr(self, name) <= 0:
                 raise EvoSceneConfigError(f"`{name}` must be positive, got {getattr(self, name)}.")
-        if self.aux_width % self.aux_num_heads:
+        aux_width = self.aux_width or self.vlm_hidden_size // 2
+        if self.aux_width < 0 or aux_width % self.aux_num_heads:
             raise EvoSceneConfigError(
-                f"`aux_width` ({self.aux_width}) must be divisible by `aux_num_heads` ({self.aux_num_heads})."
+                f"`aux_width` ({self.aux_width}, 0 = half the VLM width) must be >= 0 and give a width divisible "
+                f"by `aux_num_heads` ({self.aux_num_heads}); got width {aux_width}."
             )
         if "pred" in self.loss_hooks and not self.scene_tokens:
             raise EvoSceneConfigError(

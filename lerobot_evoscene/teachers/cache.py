@@ -1,0 +1,151 @@
+"""Precomputed teacher features of a whole dataset, looked up by global frame index during training.
+
+One safetensors file per teacher, ``<dataset root>/teachers/<teacher>.safetensors``:
+
+- ``index`` (N,) int64: global frame index (the dataset's ``index`` column) of each row;
+- ``last_index`` (N,) int64: global index of the last frame of that row's episode, so a key frame t + k is
+  clamped inside its episode without reading the dataset;
+- ``depth`` (N, V, G_d², depth_dim) and ``scene`` (N, V, G_3², scene_dim) float32 teacher features;
+- metadata: teacher name, camera keys (V, in order), grids, dims and the teacher's signature.
+
+Future key-frame targets are rows of the same file: no future video frame is decoded and no teacher runs
+during training.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+
+from lerobot_evoscene.teachers.base import TeacherError, TeacherGrid, teacher_class
+
+FORMAT_VERSION = "1"
+
+
+def default_cache_path(root: str | Path, teacher: str) -> Path:
+    return Path(root) / "teachers" / f"{teacher}.safetensors"
+
+
+def precompute_command(root: Any, repo_id: Any, config: Any) -> str:
+    """The command that writes the features `config` asks for."""
+    cmd = (f"python -m lerobot_evoscene.data.precompute_teachers --root {root} --repo-id {repo_id} "
+           f"--teacher {config.teacher} --image-size {config.image_size}")
+    if config.template_bank_size:
+        cmd += f" --template-bank-size {config.template_bank_size}"
+    if config.scene_decoder_tokens:
+        cmd += f" --scene-decoder-tokens {config.scene_decoder_tokens}"
+    if config.teacher_model_path:
+        cmd += f" --teacher-model-path {config.teacher_model_path}"
+    if config.teacher_cache:
+        cmd += f" --output {config.teacher_cache}"
+    return cmd
+
+
+class TeacherCache:
+    def __init__(self, index: torch.Tensor, last_index: torch.Tensor, depth: torch.Tensor, scene: torch.Tensor,
+                 metadata: dict[str, str]):
+        self.index = index.long()
+        self.last_index = last_index.long()
+        self.depth = depth.float()
+        self.scene = scene.float()
+        self.metadata = dict(metadata)
+        self._row_of = torch.full((int(self.index.max()) + 1 if len(self.index) else 0,), -1, dtype=torch.long)
+        self._row_of[self.index] = torch.arange(len(self.index))
+
+    @property
+    def camera_keys(self) -> list[str]:
+        return json.loads(self.metadata["camera_keys"])
+
+    # --- files -------------------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        save_file({"index": self.index, "last_index": self.last_index, "depth": self.depth.contiguous(),
+                   "scene": self.scene.contiguous()}, str(tmp), metadata=self.metadata)
+        os.replace(tmp, path)  # a crashed precompute never leaves a half-written cache behind
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TeacherCache":
+        path = Path(path)
+        return _load_cached(str(path.resolve()), path.stat().st_mtime_ns)
+
+    # --- checks ------------------------------------------------------------------------------------
+    def check(self, config: Any, image_keys: list[str], path: Path, fix: str, total_frames: int | None) -> None:
+        """Raise a TeacherError naming what differs between this file and what `config` trains with."""
+        grid = TeacherGrid.from_config(config)
+        depth_dim, scene_dim = teacher_class(config.teacher).feature_dims(config.teacher_model_path)
+        m = self.metadata
+        want = {"teacher": config.teacher, "depth_grid": str(grid.depth_grid), "scene_grid": str(grid.scene_grid),
+                "depth_dim": str(depth_dim), "scene_dim": str(scene_dim)}
+        wrong = {k: (m.get(k), v) for k, v in want.items() if m.get(k) != v}
+        missing_views = [k for k in image_keys if k not in self.camera_keys]
+        problems = [f"{k} is {have} in the file, the config needs {need}" for k, (have, need) in wrong.items()]
+        if missing_views:
+            problems.append(f"cameras {missing_views} are missing (the file has {self.camera_keys})")
+        if total_frames is not None and len(self.index) != total_frames:
+            problems.append(f"it covers {len(self.index)} frames, the dataset has {total_frames}")
+        if problems:
+            raise TeacherError(f"Teacher features {path} do not fit this training run: {'; '.join(problems)}. "
+                               f"Recompute them with:\n  {fix}")
+
+    # --- lookup ------------------------------------------------------------------------------------
+    def rows(self, frame_index: torch.Tensor) -> torch.Tensor:
+        idx = frame_index.long().cpu()
+        inside = (idx >= 0) & (idx < len(self._row_of))
+        rows = torch.full_like(idx, -1)
+        rows[inside] = self._row_of[idx[inside]]
+        if (rows < 0).any():
+            bad = idx[rows < 0][:5].tolist()
+            raise TeacherError(f"Frames {bad} have no precomputed teacher features; recompute them for this "
+                               "dataset with lerobot_evoscene.data.precompute_teachers.")
+        return rows
+
+    def targets(self, frame_index: torch.Tensor, kind: str, image_keys: list[str],
+                offsets: list[int] | None = None, device: torch.device | str | None = None) -> torch.Tensor:
+        """Features of frames t + k (clamped to each episode's last frame) for `image_keys`, in that order.
+
+        kind "depth" or "scene"; returns (B, V, T, C), or (B, len(offsets), V, T, C) when offsets are given.
+        """
+        table = self.depth if kind == "depth" else self.scene
+        cols = torch.tensor([self.camera_keys.index(k) for k in image_keys])
+        rows = self.rows(frame_index)
+        if offsets is None:
+            out = table[rows][:, cols]
+        else:
+            t = self.index[rows][:, None] + torch.tensor(offsets)[None]
+            t = torch.minimum(t, self.last_index[rows][:, None])
+            out = table[self.rows(t.flatten())][:, cols].reshape(len(rows), len(offsets), len(cols), *table.shape[2:])
+        return out.to(device) if device is not None else out
+
+
+@lru_cache(maxsize=4)
+def _load_cached(path: str, mtime_ns: int) -> TeacherCache:
+    # The anchors and the Scene Predictor share one copy of the file.
+    with safe_open(path, framework="pt") as f:
+        metadata = f.metadata() or {}
+        tensors = {k: f.get_tensor(k) for k in ("index", "last_index", "depth", "scene")}
+    return TeacherCache(metadata=metadata, **tensors)
+
+
+def bind_teacher_cache(config: Any, dataset_meta: Any, image_keys: list[str]) -> TeacherCache:
+    """Load and check the teacher features `config` asks for, for the dataset `dataset_meta` describes."""
+    root, repo_id = getattr(dataset_meta, "root", None), getattr(dataset_meta, "repo_id", "<repo-id>")
+    path = Path(config.teacher_cache) if config.teacher_cache else default_cache_path(root, config.teacher)
+    fix = precompute_command(root, repo_id, config)
+    if not path.is_file():
+        raise TeacherError(
+            f"The loss hooks {list(config.loss_hooks)} need precomputed '{config.teacher}' teacher features, but "
+            f"{path} does not exist. Make them once with:\n  {fix}"
+        )
+    cache = TeacherCache.load(path)
+    cache.check(config, image_keys, path, fix, getattr(dataset_meta, "total_frames", None))
+    return cache
