@@ -77,22 +77,26 @@ def test_round_trip_with_future_frames_and_padding(suite_ds):
 def test_teacher_keys_round_trip_and_match_env(suite_ds):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from lerobot_evoscene.data.teacher_data import read_columns
     from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
 
-    root, _ = suite_ds
+    root, report = suite_ds
     ds = LeRobotDataset("local/test_pick_place", root=root, video_backend="pyav")
     assert not any(k.startswith("observation.") for k in teacher_keys())
-    assert set(teacher_keys()) <= set(ds.features)
-    item = ds[0]
+    assert not set(teacher_keys()) & set(ds.features)  # beside the table: lerobot-train never loads them
+    data = read_columns(root, teacher_keys())
+    assert data["index"].tolist() == list(range(report.frames))
+    ep0 = ds.meta.episodes[0]
+    assert (data["episode_index"][: ep0["length"]] == 0).all() and (data["episode_index"][ep0["length"]:] == 1).all()
     env = EvoSceneFetchEnv("pick_place", resolution=RES)
     env.reset(seed=7)  # the first recorded episode's seed
     tf = env.teacher_frame()
     for v in VIEWS:
-        d = item[depth_key(v)].numpy()
+        d = data[depth_key(v)][0].numpy()
         assert d.shape == (RES, RES) and d.dtype == np.float32 and 0 < d.min() and d.max() <= 10.0
         np.testing.assert_allclose(d, tf[v]["depth"], atol=1e-5)
-        np.testing.assert_allclose(item[intrinsics_key(v)].numpy(), tf[v]["intrinsics"].reshape(9), atol=1e-5)
-        np.testing.assert_allclose(item[extrinsics_key(v)].numpy(), tf[v]["extrinsics"].reshape(16), atol=1e-5)
+        np.testing.assert_allclose(data[intrinsics_key(v)][0].numpy(), tf[v]["intrinsics"].reshape(9), atol=1e-5)
+        np.testing.assert_allclose(data[extrinsics_key(v)][0].numpy(), tf[v]["extrinsics"].reshape(16), atol=1e-5)
     env.close()
 
 

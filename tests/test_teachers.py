@@ -200,9 +200,12 @@ def test_recorded_sim_frame_features_equal_direct_computation(tmp_path):
     root = record_suite(tmp_path / "sim", "local/sim", TASK_NAMES[0], episodes=1, resolution=32)
     path = precompute_teachers(root, "local/sim", image_size=56, progress=False)
     cache = TeacherCache.load(path)
-    table = LeRobotDataset("local/sim", root=root, video_backend="pyav").hf_dataset.with_format("numpy")
-    for i in (0, len(table) // 2):
-        row = table[i]
+    from lerobot_evoscene.data.teacher_data import read_columns
+
+    n = LeRobotDataset("local/sim", root=root, video_backend="pyav").num_frames
+    data = read_columns(root, [f"teacher.{k}.{v}" for k in ("depth", "intrinsics", "extrinsics") for v in VIEWS])
+    for i in (0, n // 2):
+        row = {k: t[i].numpy() for k, t in data.items()}
         for j, v in enumerate(VIEWS):
             d = np.asarray(row[f"teacher.depth.{v}"])
             k = np.asarray(row[f"teacher.intrinsics.{v}"]).reshape(3, 3)

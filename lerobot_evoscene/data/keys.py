@@ -2,7 +2,8 @@
 
 Policy inputs follow LeRobot's names (``observation.images.<view>``, ``observation.state``, ``action``).
 Teacher data (depth and camera geometry, for training-time supervision only) lives under keys that do
-not start with ``observation.``, so LeRobot never feeds it to a policy.
+not start with ``observation.``, so LeRobot never feeds it to a policy; the suite's recorder stores it
+beside the dataset (``lerobot_evoscene.data.teacher_data``) so that training never loads it.
 
 Conventions of the teacher data:
 

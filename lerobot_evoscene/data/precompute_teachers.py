@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from lerobot_evoscene.data.teacher_data import available_keys, read_columns
 from lerobot_evoscene.teachers import TeacherCache, TeacherError, TeacherGrid, default_cache_path, make_teacher
 from lerobot_evoscene.teachers.cache import FORMAT_VERSION
 
@@ -31,6 +32,13 @@ def _batches_from_table(dataset, columns: list[str], batch_size: int):
     for start in range(0, len(table), batch_size):
         rows = table[start : start + batch_size]
         yield {c: torch.from_numpy(np.asarray(rows[c])) for c in columns}
+
+
+def _batches_from_sidecar(root, columns: list[str], batch_size: int):
+    """Teacher data written beside the dataset by the suite's recorder (lerobot_evoscene.data.teacher_data)."""
+    data = read_columns(root, [c for c in columns if c not in ("index", "episode_index")])
+    for start in range(0, len(data["index"]), batch_size):
+        yield {c: data[c][start : start + batch_size] for c in columns}
 
 
 def _batches_from_items(dataset, columns: list[str], batch_size: int, num_workers: int):
@@ -67,7 +75,9 @@ def precompute_teachers(
     grid = TeacherGrid.from_sizes(image_size, template_bank_size, scene_decoder_tokens)
     model = make_teacher(teacher, grid, teacher_model_path).to(device)
     columns = [c for cam in cameras for c in model.required_keys(cam)]
-    missing = [c for c in columns if c not in features]
+    in_table = all(c in features for c in columns)
+    beside = available_keys(dataset.root)
+    missing = [c for c in columns if c not in features and c not in beside]
     if missing:
         raise TeacherError(
             f"The dataset at {root} has no columns {missing}, which teacher '{teacher}' computes its targets from. "
@@ -76,7 +86,9 @@ def precompute_teachers(
         )
 
     columns += ["index", "episode_index"]
-    if any(features[c]["dtype"] in VISUAL_DTYPES for c in columns if c in features):
+    if not in_table:
+        batches = _batches_from_sidecar(dataset.root, columns, batch_size)
+    elif any(features[c]["dtype"] in VISUAL_DTYPES for c in columns if c in features):
         batches = _batches_from_items(dataset, columns, batch_size, num_workers)
     else:
         batches = _batches_from_table(dataset, columns, batch_size)

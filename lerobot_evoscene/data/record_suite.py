@@ -4,8 +4,9 @@
         --task pick_place --episodes 50 --seed 0 [--randomized] [--overwrite] [--resolution 96]
 
 Keys (see ``lerobot_evoscene.data.keys``): ``observation.images.{head,wrist,external}`` (video),
-``observation.state`` float32 (10,), ``action`` float32 (4,), and teacher data
-``teacher.{depth,intrinsics,extrinsics}.<view>``. Read videos back with ``video_backend="pyav"``.
+``observation.state`` float32 (10,), ``action`` float32 (4,). Teacher data
+``teacher.{depth,intrinsics,extrinsics}.<view>`` goes to ``<root>/teacher_data/`` beside the dataset
+(see ``lerobot_evoscene.data.teacher_data``). Read videos back with ``video_backend="pyav"``.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from lerobot_evoscene.data.keys import (  # noqa: E402
     intrinsics_key,
 )
 from lerobot_evoscene.data.recording import RecordReport, create_dataset, prepare_root, record_episodes  # noqa: E402
+from lerobot_evoscene.data.teacher_data import write_episode  # noqa: E402
 from lerobot_evoscene.envs.tasks import TASK_NAMES, make_task  # noqa: E402
 
 FPS = 25  # EvoSceneFetchEnv.metadata["render_fps"]
@@ -40,7 +42,8 @@ ROBOT_TYPE = "fetch"
 logger = logging.getLogger(__name__)
 
 
-def suite_features(resolution: int, teacher: bool = True) -> dict:
+def suite_features(resolution: int) -> dict:
+    """Policy-facing features; teacher data is written beside the dataset (see data.teacher_data)."""
     r = resolution
     feats = {
         image_key(v): {"dtype": "video", "shape": (r, r, 3), "names": ["height", "width", "channels"]}
@@ -48,28 +51,23 @@ def suite_features(resolution: int, teacher: bool = True) -> dict:
     }
     feats[STATE_KEY] = {"dtype": "float32", "shape": (STATE_DIM,), "names": list(STATE_NAMES)}
     feats[ACTION_KEY] = {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)}
-    if teacher:
-        for v in VIEWS:
-            feats[depth_key(v)] = {"dtype": "float32", "shape": (r, r), "names": ["height", "width"]}
-            feats[intrinsics_key(v)] = {
-                "dtype": "float32", "shape": (9,), "names": [f"k{i}{j}" for i in range(3) for j in range(3)],
-            }  # fmt: skip
-            feats[extrinsics_key(v)] = {
-                "dtype": "float32", "shape": (16,), "names": [f"t{i}{j}" for i in range(4) for j in range(4)],
-            }  # fmt: skip
     return feats
 
 
-def suite_frame(obs: dict, action: np.ndarray, teacher: dict | None) -> dict:
+def suite_frame(obs: dict, action: np.ndarray) -> dict:
     frame = {image_key(v): obs["pixels"][v] for v in VIEWS}
     frame[STATE_KEY] = np.asarray(obs["agent_pos"], dtype=np.float32)
     frame[ACTION_KEY] = np.asarray(action, dtype=np.float32)
-    if teacher is not None:
-        for v in VIEWS:
-            frame[depth_key(v)] = teacher[v]["depth"]
-            frame[intrinsics_key(v)] = teacher[v]["intrinsics"].reshape(9)
-            frame[extrinsics_key(v)] = teacher[v]["extrinsics"].reshape(16)
     return frame
+
+
+def teacher_frame(teacher: dict) -> dict[str, np.ndarray]:
+    out = {}
+    for v in VIEWS:
+        out[depth_key(v)] = teacher[v]["depth"]
+        out[intrinsics_key(v)] = teacher[v]["intrinsics"].reshape(9)
+        out[extrinsics_key(v)] = teacher[v]["extrinsics"].reshape(16)
+    return out
 
 
 def record_suite_report(
@@ -93,18 +91,28 @@ def record_suite_report(
     root = prepare_root(root, overwrite)
     env = EvoSceneFetchEnv(task, resolution=resolution, randomized=randomized, episode_length=episode_length)
     try:
-        dataset = create_dataset(root, repo_id, FPS, suite_features(resolution, teacher), ROBOT_TYPE)
+        dataset = create_dataset(root, repo_id, FPS, suite_features(resolution), ROBOT_TYPE)
+        pending: list[dict] = []
 
         def run(s: int, add) -> bool:
+            pending.clear()
+
             def on_step(obs, act, info):
-                add(suite_frame(obs, act, env.teacher_frame() if teacher else None))
+                add(suite_frame(obs, act))
+                if teacher:
+                    pending.append(teacher_frame(env.teacher_frame()))
 
             ok, _ = run_expert_episode(env, s, on_step)
             return ok
 
+        def on_saved(episode_index: int, first_index: int, n: int) -> None:
+            if teacher:
+                write_episode(root, episode_index, first_index, pending)
+
         try:
             return record_episodes(
-                dataset, run, episodes=episodes, seed=seed, task=env.task_description, desc=f"record {task}"
+                dataset, run, episodes=episodes, seed=seed, task=env.task_description, desc=f"record {task}",
+                on_saved=on_saved,
             )
         finally:
             dataset.finalize()

@@ -77,12 +77,14 @@ def record_episodes(
     task: str,
     max_attempts: int | None = None,
     desc: str = "recording",
+    on_saved: Callable[[int, int, int], None] | None = None,
 ) -> RecordReport:
     """Record ``episodes`` successful expert episodes, trying seeds ``seed, seed + 1, ...``.
 
     ``run_episode(seed, add)`` must roll out one episode, call ``add(frame)`` for every frame (features
     only, no ``task``) and return whether the expert succeeded. Frames of a failed attempt are dropped.
     The caller finalizes the dataset (also when this raises), so several calls can fill one dataset.
+    ``on_saved(episode_index, first_global_index, n_frames)`` runs after each episode is written.
     """
     if episodes <= 0:
         raise ValueError(f"episodes must be a positive int, got {episodes!r}.")
@@ -112,6 +114,8 @@ def record_episodes(
             ok = run_episode(s, add)
             if ok and n > 0:
                 dataset.save_episode()
+                if on_saved is not None:
+                    on_saved(dataset.meta.total_episodes - 1, dataset.meta.total_frames - n, n)
                 report.episodes += 1
                 report.frames += n
                 report.seeds.append(s)

@@ -1,0 +1,60 @@
+"""Teacher data stored beside a LeRobotDataset: per-frame depth and camera parameters for training-only teachers.
+
+``<root>/teacher_data/episode_XXXXXX.safetensors`` holds, per recorded episode, one (T, ...) tensor per teacher
+key (``teacher.depth.<view>`` and friends, see ``lerobot_evoscene.data.keys``) plus ``index``, the frames'
+global dataset indices. Keeping it out of the dataset's table matters: LeRobot reads every table column of
+every sample it loads, and three depth maps per frame would dominate lerobot-train's data time. Only the
+teacher precompute (``lerobot_evoscene.data.precompute_teachers``) reads these files.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+TEACHER_DATA_DIR = "teacher_data"
+
+
+def teacher_data_dir(root: str | Path) -> Path:
+    return Path(root) / TEACHER_DATA_DIR
+
+
+def write_episode(root: str | Path, episode_index: int, first_index: int, frames: list[dict[str, np.ndarray]]) -> Path:
+    """One episode's teacher frames, in recording order, as frames ``first_index ...`` of the dataset."""
+    if not frames:
+        raise ValueError(f"episode {episode_index} has no teacher frames to write")
+    tensors = {k: torch.from_numpy(np.stack([f[k] for f in frames]).astype(np.float32)) for k in frames[0]}
+    tensors["index"] = torch.arange(first_index, first_index + len(frames), dtype=torch.long)
+    tensors["episode_index"] = torch.full((len(frames),), episode_index, dtype=torch.long)
+    path = teacher_data_dir(root) / f"episode_{episode_index:06d}.safetensors"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(path))
+    return path
+
+
+def available_keys(root: str | Path) -> set[str]:
+    files = sorted(teacher_data_dir(root).glob("episode_*.safetensors"))
+    if not files:
+        return set()
+    from safetensors import safe_open
+
+    with safe_open(str(files[0]), framework="pt") as f:
+        return set(f.keys())
+
+
+def read_columns(root: str | Path, columns: list[str]) -> dict[str, torch.Tensor]:
+    """Every episode's values of `columns` (plus index, episode_index), concatenated in global-index order."""
+    files = sorted(teacher_data_dir(root).glob("episode_*.safetensors"))
+    if not files:
+        raise FileNotFoundError(f"no teacher data under {teacher_data_dir(root)}")
+    wanted = list(dict.fromkeys([*columns, "index", "episode_index"]))
+    parts = [load_file(str(f)) for f in files]
+    missing = sorted({c for p in parts for c in wanted if c not in p})
+    if missing:
+        raise KeyError(f"teacher data under {teacher_data_dir(root)} lacks {missing}")
+    out = {c: torch.cat([p[c] for p in parts]) for c in wanted}
+    order = torch.argsort(out["index"])
+    return {c: v[order] for c, v in out.items()}
