@@ -11,5 +11,5 @@ cd "$(dirname "$0")/.."
   --policy.pretrained_backbone_path="${BACKBONE:-Qwen/Qwen2.5-VL-3B-Instruct}" \
   --output_dir="${OUTPUT_DIR:-outputs/evoscene_paper}" "$@"
 # Cameras: every VISUAL feature of the dataset, in dataset order; pick some with --policy.views='[head,left_wrist]'.
-# Training-only heads: add --policy.loss_hooks='[rep,pred,geo]' after precomputing teacher features
+# Training-only heads: add --policy.loss_hooks='["rep","pred","geo"]' after precomputing teacher features
 # (python -m lerobot_evoscene.data.precompute_teachers --root $DATASET_ROOT --repo-id $DATASET_REPO_ID).

@@ -137,13 +137,13 @@ class PushExpert:
 
 
 class ReachExpert:
-    """Straight to a point just above the marker."""
+    """Straight to a point just above the marker, slowing down on the way (about a dozen steps)."""
 
     def reset(self) -> None:
         pass
 
     def __call__(self, env) -> np.ndarray:
-        return action(toward(env.scene.grip_pos(), env.task_obj.target(), gain=8.0), CLOSE)
+        return action(toward(env.scene.grip_pos(), env.task_obj.target(), gain=3.0, max_speed=0.5), CLOSE)
 
 
 EXPERTS = {

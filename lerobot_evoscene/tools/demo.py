@@ -1,0 +1,229 @@
+"""The main job, end to end: record demonstrations, train EvoScene with lerobot-train, evaluate the trained and
+the untrained policy with lerobot-eval, export a deployment checkpoint, reload it and act, draw diagnostics.
+
+    python -m lerobot_evoscene.tools.demo --out runs/demo [--task push --episodes 60 --steps 1500 ...]
+
+Sizes are parameters: the defaults finish in about half an hour on a 2-core CPU; the same command with a
+larger dataset, more steps and another preset (`--config`) is a real run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_CONFIG = REPO / "policy_configs" / "evoscene_tiny.json"
+BIN = Path(sys.executable).parent
+
+
+def banner(step: int, total: int, text: str) -> None:
+    print(f"\n[{step}/{total}] {text}", flush=True)
+
+
+def run_logged(cmd: list, log: Path, env: dict | None = None) -> None:
+    """Run a LeRobot script, mirror its progress lines to the console, keep the full output in `log`."""
+    print("  $ " + " ".join(str(c) for c in cmd), flush=True)
+    with open(log, "w") as f:
+        proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                env={**os.environ, **(env or {})}, bufsize=1)
+        for line in proc.stdout:
+            f.write(line)
+            if " step:" in line or "Aggregated" in line or "pc_success" in line or "Error" in line:
+                print("  " + line.rstrip()[-200:], flush=True)
+        proc.wait()
+    if proc.returncode != 0:
+        tail = log.read_text()[-3000:]
+        raise RuntimeError(f"{cmd[0]} failed (exit {proc.returncode}); full log: {log}\n{tail}")
+
+
+def policy_overrides(args) -> list[str]:
+    out = [f"--policy.n_action_steps={args.n_action_steps}", f"--policy.chunk_size={args.chunk_size}"]
+    if args.hooks is not None:
+        out.append(f"--policy.loss_hooks={json.dumps(list(args.hooks))}")
+    return out + list(args.policy_arg)
+
+
+def train_config(args, data_root: Path, repo_id: str):
+    """The TrainPipelineConfig lerobot-train will see (preset + the demo's overrides)."""
+    import draccus
+    from lerobot.configs.train import TrainPipelineConfig
+
+    return draccus.parse(TrainPipelineConfig, config_path=str(args.config),
+                         args=[f"--dataset.repo_id={repo_id}", f"--dataset.root={data_root}",
+                               f"--seed={args.seed}", *policy_overrides(args)])
+
+
+def save_untrained(args, data_root: Path, repo_id: str, dst: Path) -> Path:
+    """The same policy as the trained one, at initialisation, saved as a checkpoint folder for lerobot-eval."""
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    cfg = train_config(args, data_root, repo_id)
+    meta = LeRobotDatasetMetadata(repo_id, root=data_root)
+    torch.manual_seed(args.seed)
+    policy = make_policy(cfg.policy, ds_meta=meta)
+    pre, post = make_pre_post_processors(cfg.policy, dataset_stats=meta.stats)
+    dst.mkdir(parents=True, exist_ok=True)
+    policy.eval()
+    policy.save_pretrained(dst)
+    pre.save_pretrained(dst)
+    post.save_pretrained(dst)
+    return dst
+
+
+def evaluate(policy_path: Path, out: Path, args, log: Path) -> dict:
+    run_logged([BIN / "lerobot-eval", f"--policy.path={policy_path}", "--env.type=evoscene_fetch",
+                f"--env.task={args.task}", f"--env.resolution={args.resolution}",
+                f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={min(args.eval_episodes, 5)}",
+                "--eval.use_async_envs=false", "--policy.device=cpu", f"--seed={args.eval_seed}",
+                f"--output_dir={out}"], log)
+    return json.loads((out / "eval_info.json").read_text())["overall"]
+
+
+def act_once(deploy: Path, args) -> list[float]:
+    """Reload the exported folder and produce one action on a fresh env observation."""
+    import gymnasium as gym
+    import torch
+    from lerobot.envs.utils import preprocess_observation
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_evoscene.envs.registration import GYM_IDS
+    from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+
+    policy = EvoScenePolicy.from_pretrained(deploy)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(deploy))
+    env = gym.make(GYM_IDS[args.task], resolution=args.resolution)
+    obs, _ = env.reset(seed=args.eval_seed)
+    batch = preprocess_observation({"pixels": {k: v[None] for k, v in obs["pixels"].items()},
+                                    "agent_pos": obs["agent_pos"][None]})
+    batch["task"] = [env.unwrapped.task_description]
+    with torch.inference_mode():
+        action = post(policy.select_action(pre(batch)))
+    env.close()
+    return [round(float(a), 4) for a in action[0]]
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="where every artifact goes")
+    p.add_argument("--task", default="reach", help="suite task (reach, pick_place, push, stack, cue_goal)")
+    p.add_argument("--episodes", type=int, default=100, help="expert demonstrations to record")
+    p.add_argument("--resolution", type=int, default=96)
+    p.add_argument("--steps", type=int, default=1500, help="lerobot-train steps")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--chunk-size", type=int, default=16)
+    p.add_argument("--n-action-steps", type=int, default=8)
+    p.add_argument("--hooks", nargs="*", default=["rep", "pred", "geo"],
+                   help="training-only loss hooks (Geometric Anchor rep/geo, Scene Predictor pred); --hooks alone: none")
+    p.add_argument("--eval-episodes", type=int, default=20)
+    p.add_argument("--eval-seed", type=int, default=10_000, help="eval seeds differ from the recording seeds")
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="lerobot-train preset")
+    p.add_argument("--policy-arg", action="append", default=[], help="extra --policy.* override, repeatable")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    out: Path = args.out.resolve()
+    if out.exists():
+        if not args.overwrite:
+            raise SystemExit(f"{out} exists; pass --overwrite to replace it or --out for another folder.")
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    logs = out / "logs"
+    logs.mkdir()
+    t0 = time.time()
+    total = 7
+    repo_id = f"local/{args.task}"
+    data_root = out / "data" / args.task
+
+    banner(1, total, f"Recording {args.episodes} expert demonstrations of `{args.task}` -> {data_root}")
+    from lerobot_evoscene.data.record_suite import record_suite_report
+
+    report = record_suite_report(data_root, repo_id, args.task, args.episodes, seed=args.seed,
+                                 resolution=args.resolution, teacher=True)
+    print("  " + report.summary(), flush=True)
+
+    banner(2, total, f"Training EvoScene ({args.config.name}, {args.steps} steps) with lerobot-train")
+    policy_cfg = train_config(args, data_root, repo_id).policy
+    if policy_cfg.loss_hooks:
+        from lerobot_evoscene.data.precompute_teachers import precompute_teachers
+
+        precompute_teachers(data_root, repo_id, teacher=policy_cfg.teacher, image_size=policy_cfg.image_size,
+                            template_bank_size=policy_cfg.template_bank_size,
+                            scene_decoder_tokens=policy_cfg.scene_decoder_tokens,
+                            teacher_model_path=policy_cfg.teacher_model_path)
+    train_dir = out / "train"
+    run_logged([BIN / "lerobot-train", f"--config_path={args.config}", f"--dataset.repo_id={repo_id}",
+                f"--dataset.root={data_root}", f"--output_dir={train_dir}", f"--steps={args.steps}",
+                f"--batch_size={args.batch_size}", f"--save_freq={args.steps}", f"--seed={args.seed}",
+                *policy_overrides(args)], logs / "train.log")
+    ckpt = train_dir / "checkpoints" / "last" / "pretrained_model"
+
+    banner(3, total, f"Evaluating the trained policy with lerobot-eval ({args.eval_episodes} episodes, videos)")
+    trained = evaluate(ckpt, out / "eval_trained", args, logs / "eval_trained.log")
+    banner(4, total, "Evaluating the same policy untrained (initial weights)")
+    untrained_ckpt = save_untrained(args, data_root, repo_id, out / "untrained" / "pretrained_model")
+    untrained = evaluate(untrained_ckpt, out / "eval_untrained", args, logs / "eval_untrained.log")
+
+    banner(5, total, "Exporting the deployment checkpoint (no training-only heads)")
+    from lerobot_evoscene.tools.export import export_deployment
+
+    card = (f"\n## Evaluation\n\n`{args.task}` in the EvoScene Fetch suite, {trained['n_episodes']} episodes: "
+            f"success {trained['pc_success']:.1f}% (untrained: {untrained['pc_success']:.1f}%), trained for "
+            f"{args.steps} steps on {args.episodes} demonstrations.\n")
+    deploy = export_deployment(ckpt, out / "deploy", card_extra=card)
+
+    banner(6, total, "Reloading the exported folder with from_pretrained and acting once")
+    action = act_once(deploy, args)
+    print(f"  action: {action}")
+
+    banner(7, total, "Diagnostics: decoded scene depth and an end-effector trajectory")
+    from lerobot_evoscene.tools.diagnostics import plot_trajectory, scene_depth_figure
+
+    figures = out / "figures"
+    depth_png = scene_depth_figure(ckpt, data_root, repo_id, figures / "scene_depth.png")
+    traj_png = plot_trajectory(deploy, args.task, args.resolution, args.eval_seed, figures / "trajectory.png")
+
+    summary = {
+        "task": args.task,
+        "success_trained_pc": trained["pc_success"],
+        "success_untrained_pc": untrained["pc_success"],
+        "eval_episodes": trained["n_episodes"],
+        "action_from_reloaded_export": action,
+        "wall_time_s": round(time.time() - t0, 1),
+        "artifacts": {
+            "dataset": str(data_root),
+            "training_checkpoint": str(ckpt),
+            "eval_info": str(out / "eval_trained" / "eval_info.json"),
+            "videos": str(out / "eval_trained" / "videos"),
+            "untrained_eval_info": str(out / "eval_untrained" / "eval_info.json"),
+            "deployment_checkpoint": str(deploy),
+            "figures": [str(p) for p in (depth_png, traj_png) if p],
+            "logs": str(logs),
+        },
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print("\n=== EvoScene demo finished in {:.1f} min ===".format(summary["wall_time_s"] / 60))
+    print(f"success on `{args.task}`: trained {trained['pc_success']:.1f}%  vs untrained {untrained['pc_success']:.1f}%"
+          f"  ({trained['n_episodes']} episodes each)")
+    for name, path in summary["artifacts"].items():
+        print(f"  {name:22s} {path}")
+    print(f"  {'summary':22s} {out / 'summary.json'}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

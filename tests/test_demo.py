@@ -1,0 +1,33 @@
+"""The main job end to end at the smallest sizes: the same pipeline the README's first command runs."""
+
+import json
+
+import pytest
+
+from lerobot_evoscene.tools import demo
+
+pytestmark = pytest.mark.slow
+
+
+def test_demo_pipeline_smallest(tmp_path):
+    out = tmp_path / "demo"
+    summary = demo.main([
+        "--out", str(out), "--task", "reach", "--episodes", "2", "--resolution", "64", "--steps", "2",
+        "--batch-size", "2", "--chunk-size", "8", "--n-action-steps", "8", "--eval-episodes", "1",
+        "--policy-arg=--policy.image_size=56", "--policy-arg=--policy.vlm_num_layers=2",
+        "--policy-arg=--policy.num_inference_steps=2",
+    ])
+    assert summary == json.loads((out / "summary.json").read_text())
+    art = summary["artifacts"]
+    for key in ("eval_info", "untrained_eval_info"):
+        assert json.loads(open(art[key]).read())["overall"]["n_episodes"] == 1
+    assert list((out / "eval_trained" / "videos").rglob("*.mp4"))
+    deploy = out / "deploy"
+    for f in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json", "README.md"):
+        assert (deploy / f).is_file(), f
+    assert "## Evaluation" in (deploy / "README.md").read_text()
+    assert len(summary["action_from_reloaded_export"]) == 4
+    pngs = [p for p in art["figures"]]
+    assert any(p.endswith("trajectory.png") for p in pngs) and any(p.endswith("scene_depth.png") for p in pngs)
+    for p in pngs:
+        assert open(p, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
