@@ -9,4 +9,5 @@ cd "$(dirname "$0")/.."
   .venv/bin/lerobot-train --config_path="${PRESET:-policy_configs/evoscene_paper.json}" \
   --dataset.repo_id="$DATASET_REPO_ID" ${DATASET_ROOT:+--dataset.root="$DATASET_ROOT"} \
   --batch_size="${PER_GPU_BATCH:-32}" --output_dir="${OUTPUT_DIR:-outputs/evoscene_multi_gpu}" "$@"
-# On CPU (a smoke test of the distributed path): accelerate launch --cpu --num_processes 2 ... with the tiny preset.
+# On CPU (a check of the distributed path): accelerate launch --multi_gpu --num_processes 2 lerobot-train with the
+# tiny preset and --policy.device=cpu runs two processes over gloo (accelerate's --cpu flag starts only one).

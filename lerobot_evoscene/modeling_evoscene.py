@@ -13,9 +13,10 @@ from torch import Tensor, nn
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
 from lerobot_evoscene.model.evoscene_model import EvoSceneModel
-from lerobot_evoscene.model.flow_matching import interpolate, sample_time, velocity_target
+from lerobot_evoscene.model.flow_matching import interpolate, time_from_uniform, velocity_target
 from lerobot_evoscene.model.inputs import ModelInputs, parse_batch
 from lerobot_evoscene.model.scene_prefix import standardize
+from lerobot_evoscene.model.training_noise import SampleNoise
 import lerobot_evoscene.processor_evoscene  # noqa: F401  registers the tokenizer step for checkpoint reloads
 from lerobot_evoscene.model.tokenizer import (
     BYTE_TOKENIZER_NAME,
@@ -27,10 +28,9 @@ from lerobot_evoscene.model.tokenizer import (
 logger = logging.getLogger(__name__)
 
 TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
-# Training noise comes from the policy's own generator, whose state travels with training checkpoints, so a
-# resumed run draws the same τ and noises as an uninterrupted one (LeRobot's loop also draws from the global
-# RNG when it rebuilds its data iterator).
-TRAIN_RNG_FILE = "training_rng_state.safetensors"
+# The training-noise counter travels with training checkpoints, so a resumed run draws what an uninterrupted
+# one would (see model/training_noise.py).
+TRAIN_NOISE_FILE = "training_noise_state.safetensors"
 
 
 class EvoSceneCheckpointError(RuntimeError):
@@ -58,9 +58,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         if config.dtype == "bfloat16":
             self.model.backbone.to(torch.bfloat16)
         self.loss_hooks = self._build_loss_hooks(config, dataset_meta)
-        self._train_seed = torch.initial_seed() % (2**63)
-        self._train_rng: torch.Generator | None = None
-        self._pending_rng_state: Tensor | None = None
+        self._train_noise = SampleNoise(torch.initial_seed())
         self.reset()
 
     def _build_loss_hooks(self, config: EvoSceneConfig, dataset_meta) -> nn.ModuleDict:
@@ -116,31 +114,27 @@ class EvoScenePolicy(PreTrainedPolicy):
             self._warned_write_back = True
         return idx
 
-    def _noise(self, b: int, device, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+    def _noise(self, b: int, device) -> tuple[Tensor, Tensor]:
         cfg = self.config
-        a = torch.randn(b, cfg.chunk_size, self.action_dim, device=device, generator=generator)
-        z = torch.randn(b, self.model.num_scene_frames, cfg.n_prior_slots, self.model.hidden_size, device=device,
-                        generator=generator)
+        a = torch.randn(b, cfg.chunk_size, self.action_dim, device=device)
+        z = torch.randn(b, self.model.num_scene_frames, cfg.n_prior_slots, self.model.hidden_size, device=device)
         return a, z
 
     def reseed_training_noise(self, seed: int) -> None:
         """Restart the stream of training τ and noises (tests, reproducible experiments)."""
-        self._train_seed, self._train_rng, self._pending_rng_state = int(seed), None, None
+        self._train_noise = SampleNoise(seed)
 
-    def _training_generator(self, device: torch.device) -> torch.Generator:
-        if self._train_rng is None or self._train_rng.device != torch.device(device):
-            g = torch.Generator(device=device)
-            g.manual_seed(self._train_seed)
-            pending = self._pending_rng_state
-            if pending is not None and pending.numel() == g.get_state().numel():  # same device type as saved
-                g.set_state(pending)
-            self._pending_rng_state = None
-            self._train_rng = g
-        return self._train_rng
+    def _draw_training_noise(self, batch: dict, b: int, device, scene_frames: int):
+        index = batch.get("index")
+        index = index.reshape(-1).cpu() if torch.is_tensor(index) and index.numel() == b else torch.arange(b)
+        cfg = self.config
+        u, (a, z) = self._train_noise.draw(index, device, [
+            (cfg.chunk_size, self.action_dim), (scene_frames, cfg.n_prior_slots, self.model.hidden_size)])
+        return u, a, z
 
-    def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False, generator=None):
+    def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False):
         b, device = inp.batch_size, inp.state.device
-        a_noise, z_noise = noise if noise is not None else self._noise(b, device, generator)
+        a_noise, z_noise = noise if noise is not None else self._noise(b, device)
         actions, scene, _ = self.model.sample(
             inp.images, inp.lang_tokens, inp.lang_mask, prior, inp.state, a_noise, z_noise,
             recompute_prefix=recompute_prefix,
@@ -183,7 +177,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         return self._queue.popleft()
 
     # --- training ----------------------------------------------------------------------------------
-    def _training_prior(self, inp: ModelInputs, generator: torch.Generator | None = None) -> Tensor:
+    def _training_prior(self, inp: ModelInputs, batch: dict | None = None) -> Tensor:
         b = inp.batch_size
         cold = self.model.scene_prefix.first_chunk_prior(b)
         if self.config.train_prior_mode != "warm" or inp.prev_images is None:
@@ -191,16 +185,16 @@ class EvoScenePolicy(PreTrainedPolicy):
         # Warm prior: run the deployed path (no grad) on frame t-P; the first chunk of an episode stays cold.
         prev = ModelInputs(images=inp.prev_images, state=inp.prev_state, lang_tokens=inp.lang_tokens,
                            lang_mask=inp.lang_mask)
+        _, a_noise, z_noise = self._draw_training_noise(batch or {}, b, inp.state.device, self.model.num_scene_frames)
         with torch.no_grad():
-            _, scene = self._sample(prev, cold, generator=generator)
+            _, scene = self._sample(prev, cold, noise=(a_noise, z_noise))
         warm = scene[:, self._write_back_index()]
         return torch.where(inp.prev_is_pad[:, None, None], cold, warm)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         cfg = self.config
         inp = self._inputs(batch, training=True)
-        gen = self._training_generator(inp.state.device)
-        prior = self._training_prior(inp, gen)
+        prior = self._training_prior(inp, batch)
         prefix = self.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior)
         s_p = prefix.s_p
 
@@ -223,8 +217,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         z0 = standardize(scene_future.float()).detach()  # stop-gradient through the scene target
 
         b, device = inp.batch_size, inp.state.device
-        tau = sample_time(b, cfg.time_sampling, device, gen)
-        a_noise, z_noise = self._noise(b, device, gen)
+        u, a_noise, z_noise = self._draw_training_noise(batch, b, device, self.model.num_scene_frames)
+        tau = time_from_uniform(u, cfg.time_sampling)
         actions = inp.actions.float()
         v_a, v_z = self.model.velocity(prefix, inp.state, interpolate(z0, z_noise, tau),
                                        interpolate(actions, a_noise, tau), tau)
@@ -253,8 +247,8 @@ class EvoScenePolicy(PreTrainedPolicy):
     # --- checkpoints -------------------------------------------------------------------------------
     def _save_pretrained(self, save_directory: Path, state_dict=None) -> None:
         super()._save_pretrained(save_directory, state_dict=state_dict)
-        if self.training and self._train_rng is not None:  # a training checkpoint (lerobot-train saves in train mode)
-            save_file({"state": self._train_rng.get_state()}, str(Path(save_directory) / TRAIN_RNG_FILE))
+        if self.training:  # a training checkpoint (lerobot-train saves in train mode; exports are in eval mode)
+            save_file(self._train_noise.state_dict(), str(Path(save_directory) / TRAIN_NOISE_FILE))
         # The tokenizer travels with the checkpoint so the folder is self-contained.
         name = resolve_tokenizer_name(self.config.tokenizer_name, self.config.pretrained_backbone_path)
         try:
@@ -290,7 +284,7 @@ class EvoScenePolicy(PreTrainedPolicy):
             logger.info("Left out training-only heads %s (%d tensors): not used at deployment.", heads,
                         len(left_out))
         model.load_state_dict({k: v for k, v in saved.items() if k in own}, strict=False)
-        rng_file = Path(model_file).parent / TRAIN_RNG_FILE
-        if rng_file.is_file():
-            model._pending_rng_state = load_file(str(rng_file))["state"]
+        noise_file = Path(model_file).parent / TRAIN_NOISE_FILE
+        if noise_file.is_file():
+            model._train_noise.load_state_dict(load_file(str(noise_file)))
         return model

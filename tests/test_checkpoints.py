@@ -123,7 +123,7 @@ def test_training_noise_stream_resumes_from_a_training_checkpoint(tmp_path):
     batch = make_batch(cfg)
     policy.forward(batch)  # advance the noise stream
     policy.save_pretrained(tmp_path / "ckpt")
-    assert (tmp_path / "ckpt" / "training_rng_state.safetensors").is_file()
+    assert (tmp_path / "ckpt" / "training_noise_state.safetensors").is_file()
     expected, _ = policy.forward(batch)
     loaded = EvoScenePolicy.from_pretrained(tmp_path / "ckpt")
     loaded.train()
@@ -131,4 +131,4 @@ def test_training_noise_stream_resumes_from_a_training_checkpoint(tmp_path):
     torch.testing.assert_close(resumed, expected)
     loaded.eval()
     loaded.save_pretrained(tmp_path / "deploy")  # eval-mode saves (exports) carry no training state
-    assert not (tmp_path / "deploy" / "training_rng_state.safetensors").exists()
+    assert not (tmp_path / "deploy" / "training_noise_state.safetensors").exists()

@@ -217,3 +217,22 @@ def test_scene_tokens_off_is_a_stateless_baseline():
     p.eval()
     assert p.select_action(make_batch(p.config, with_actions=False)).shape == (2, 4)
     assert p.scene_prior is None
+
+
+def test_training_noise_follows_the_sample_not_its_batch():
+    """Per-sample losses are the same whether a batch runs whole or split over two processes' halves."""
+    p = build()
+    p.train()
+    batch = make_batch(p.config, b=4, seed=9)
+    batch["index"] = torch.tensor([10, 11, 12, 13])
+    p.reseed_training_noise(5)
+    whole, _ = p.forward(batch, reduction="none")
+    halves = []
+    for rows in (slice(0, 2), slice(2, 4)):
+        p.reseed_training_noise(5)  # each process starts from the same seed and call count
+        part = {k: (v[rows] if torch.is_tensor(v) else v) for k, v in batch.items()}
+        halves.append(p.forward(part, reduction="none")[0])
+    torch.testing.assert_close(torch.cat(halves), whole, atol=1e-5, rtol=1e-5)
+    p.reseed_training_noise(5)
+    shuffled = {k: (v[[2, 0, 3, 1]] if torch.is_tensor(v) else v) for k, v in batch.items()}
+    torch.testing.assert_close(p.forward(shuffled, reduction="none")[0], whole[[2, 0, 3, 1]], atol=1e-5, rtol=1e-5)

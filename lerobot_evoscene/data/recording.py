@@ -7,6 +7,7 @@ episode is discarded and the next seed is tried.
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 import time
 from collections.abc import Callable
@@ -57,6 +58,11 @@ def prepare_root(root: str | Path, overwrite: bool) -> Path:
 def create_dataset(root: Path, repo_id: str, fps: int, features: dict, robot_type: str):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    # Keep the progress bar readable: the AV1 encoder and libav log every file they write at info level.
+    os.environ.setdefault("SVT_LOG", "1")
+    import av
+
+    av.logging.set_level(av.logging.ERROR)
     return LeRobotDataset.create(
         repo_id=repo_id,
         fps=fps,

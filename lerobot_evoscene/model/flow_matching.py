@@ -7,9 +7,8 @@ from collections.abc import Callable
 import torch
 
 
-def sample_time(batch_size: int, mode: str, device: torch.device,
-                generator: torch.Generator | None = None) -> torch.Tensor:
-    u = torch.rand(batch_size, device=device, generator=generator)
+def time_from_uniform(u: torch.Tensor, mode: str) -> torch.Tensor:
+    """Flow time τ from uniform draws u in [0, 1)."""
     if mode == "uniform":
         return u
     # pi0.5 recipe: Beta(1.5, 1) biased towards noisy times, kept off the endpoints. Beta(a, 1) = U^(1/a).
