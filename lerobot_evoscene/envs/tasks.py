@@ -201,9 +201,11 @@ class ReachTask(Task):
     name = "reach"
     instruction = "move the gripper down onto the green marker"
     max_episode_steps = 50
-    goal_range = Ranges(0.10, 0.15)
-    reach_height = TABLE_TOP_Z + 0.06  # fingertips just above the marker
-    radius = 0.04
+    goal_range = Ranges(0.12, 0.16)
+    reach_height = TABLE_TOP_Z + 0.03  # fingers just above the marker
+    radius = 0.03
+    # Markers never lie under the start pose, so no fixed motion (e.g. the demonstrations' mean) succeeds.
+    min_offset = 0.08
 
     def scene_spec(self):
         from lerobot_evoscene.envs.fetch_scene import Marker, SceneSpec
@@ -211,7 +213,8 @@ class ReachTask(Task):
         return SceneSpec(markers=(Marker("goal", GREEN),))
 
     def reset(self, scene, rng, randomized):
-        self.goal_xy = sample_xy(rng, GRIP_START_XY, self.goal_range.pick(randomized), [GRIP_START_XY], 0.05)
+        self.goal_xy = sample_xy(rng, GRIP_START_XY, self.goal_range.pick(randomized), [GRIP_START_XY],
+                                 self.min_offset)
         scene.set_marker_xy("goal", self.goal_xy)
 
     def target(self) -> np.ndarray:

@@ -35,7 +35,8 @@ def run_logged(cmd: list, log: Path, env: dict | None = None) -> None:
                                 env={**os.environ, **(env or {})}, bufsize=1)
         for line in proc.stdout:
             f.write(line)
-            if " step:" in line or "Aggregated" in line or "pc_success" in line or "Error" in line:
+            noise = any(w in line for w in ("torchcodec", "libav", "FFmpeg", "OSError: "))
+            if not noise and (" step:" in line or "'pc_success'" in line or "Error" in line):
                 print("  " + line.rstrip()[-200:], flush=True)
         proc.wait()
     if proc.returncode != 0:
@@ -115,12 +116,12 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="where every artifact goes")
     p.add_argument("--task", default="reach", help="suite task (reach, pick_place, push, stack, cue_goal)")
-    p.add_argument("--episodes", type=int, default=100, help="expert demonstrations to record")
+    p.add_argument("--episodes", type=int, default=150, help="expert demonstrations to record")
     p.add_argument("--resolution", type=int, default=96)
-    p.add_argument("--steps", type=int, default=1500, help="lerobot-train steps")
+    p.add_argument("--steps", type=int, default=2500, help="lerobot-train steps")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--chunk-size", type=int, default=16)
-    p.add_argument("--n-action-steps", type=int, default=8)
+    p.add_argument("--n-action-steps", type=int, default=4, help="executed actions per chunk (re-observation period)")
     p.add_argument("--hooks", nargs="*", default=["rep", "pred", "geo"],
                    help="training-only loss hooks (Geometric Anchor rep/geo, Scene Predictor pred); --hooks alone: none")
     p.add_argument("--eval-episodes", type=int, default=20)

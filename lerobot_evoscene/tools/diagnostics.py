@@ -141,7 +141,8 @@ def scene_depth_figure(checkpoint: Path, dataset_root: Path, repo_id: str, out: 
     plt = _pyplot()
     fig, axes = plt.subplots(3, len(views), figsize=(3 * len(views), 8.5), squeeze=False)
     for j, view in enumerate(views):
-        vmin, vmax = float(np.min(teacher[j])), float(np.max(teacher[j]))
+        # Colour range from the scene itself, not the far plane the views see past the table.
+        vmin, vmax = float(np.percentile(teacher[j], 1)), float(np.percentile(teacher[j], 85))
         axes[0, j].imshow(rgb[j])
         axes[0, j].set_title(view)
         axes[1, j].imshow(predicted[j], cmap="magma_r", vmin=vmin, vmax=vmax)
