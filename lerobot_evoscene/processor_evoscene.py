@@ -2,16 +2,37 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
-from lerobot.processor import ProcessorStepRegistry
+from lerobot.processor import ObservationProcessorStep, ProcessorStepRegistry
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 from lerobot.processor.tokenizer_processor import TokenizerProcessorStep
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
-from lerobot_evoscene.model.inputs import EvoSceneInputError
+from lerobot_evoscene.model.inputs import EvoSceneInputError, parse_observation
+
+
+@ProcessorStepRegistry.register(name="evoscene_input_check")
+@dataclass
+class EvoSceneInputCheckStep(ObservationProcessorStep):
+    """Refuses observations the policy cannot read (missing/extra cameras, wrong shapes or dtypes, NaN) before
+    normalization would turn them into a broadcasting error deep inside torch."""
+
+    image_keys: list[str] = field(default_factory=list)
+    known_keys: list[str] = field(default_factory=list)
+    state_dim: int = 0
+
+    def observation(self, observation):
+        parse_observation(observation, self.image_keys, self.state_dim, set(self.known_keys))
+        return observation
+
+    def get_config(self) -> dict[str, Any]:
+        return {"image_keys": list(self.image_keys), "known_keys": list(self.known_keys), "state_dim": self.state_dim}
+
+    def transform_features(self, features):
+        return features
 from lerobot_evoscene.model.tokenizer import load_tokenizer, resolve_tokenizer_name
 
 
@@ -50,7 +71,11 @@ def make_evoscene_pre_post_processors(
         padding="max_length",
         padding_side="right",
     )
+    check = EvoSceneInputCheckStep(
+        image_keys=list(config.image_keys), known_keys=sorted(config.input_features),
+        state_dim=config.robot_state_feature.shape[0] if config.robot_state_feature else 0,
+    )
     return make_policy_processor_pipelines(
-        input_steps=[s.rename_observations, s.add_batch_dim, s.normalize, tokenizer, s.to_device],
+        input_steps=[s.rename_observations, s.add_batch_dim, check, s.normalize, tokenizer, s.to_device],
         output_steps=[s.unnormalize, s.to_cpu],
     )

@@ -67,7 +67,8 @@ def test_wrong_state_dim(policy):
 
 def test_missing_task_string_in_preprocessor(policy):
     pre, _ = make_evoscene_pre_post_processors(policy.config, None)
-    raw = {CAM: torch.rand(3, 32, 32), "observation.state": torch.randn(10)}
+    raw = {k: torch.rand(3, 32, 32) for k in policy.config.image_keys}
+    raw["observation.state"] = torch.randn(10)
     with pytest.raises(EvoSceneInputError, match="language instruction under the batch key 'task'"):
         pre(raw)
 
@@ -112,3 +113,28 @@ def test_fuzz_malformed_batches_always_raise_input_error(policy):
         # A malformation that keeps the batch valid (e.g. float64 tokens converted) may pass; nothing else
         # may escape: any other exception type fails the test.
     assert raised >= 40
+
+
+def test_fuzz_malformed_raw_observations_through_the_preprocessor(policy):
+    """Raw observations (as lerobot-eval hands them over) corrupted at random: the preprocessor or the policy
+    raises EvoSceneInputError, never a torch broadcasting error."""
+    pre, _ = make_evoscene_pre_post_processors(policy.config, {
+        "observation.state": {"mean": torch.zeros(10), "std": torch.ones(10)},
+        "action": {"mean": torch.zeros(4), "std": torch.ones(4)},
+    })
+    rng = random.Random(1)
+    base = {k: v for k, v in make_batch(policy.config, with_actions=False).items()
+            if not k.startswith("observation.language")}
+    raised = 0
+    for _ in range(40):
+        raw = corrupt(base, rng)
+        raw["task"] = ["reach the marker"] * 2
+        try:
+            policy.select_action(pre(raw))
+            policy.reset()
+        except EvoSceneInputError:
+            raised += 1
+            policy.reset()
+    assert raised >= 25
+    policy.reset()
+    assert policy.select_action(pre({**base, "task": ["reach the marker"] * 2})).shape == (2, 4)

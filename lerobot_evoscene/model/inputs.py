@@ -78,9 +78,10 @@ def _is_camera_key(key) -> bool:
     return isinstance(key, str) and key.startswith("observation.image") and not key.endswith("_is_pad")
 
 
-def parse_batch(batch: dict, image_keys: list[str], state_dim: int, action_dim: int,
-                training: bool, known_keys: set[str] | None = None) -> ModelInputs:
-    """`known_keys`: every input feature of the config; a camera key outside it is refused."""
+def parse_observation(batch: dict, image_keys: list[str], state_dim: int, known_keys: set[str] | None = None):
+    """Cameras and state of a batch -> (images, first-frame images, state, first-frame state); raises
+    EvoSceneInputError naming the key and the fix. `known_keys`: the config's input features; a camera key
+    outside them is refused."""
     if known_keys is not None:
         extra = sorted(k for k in batch if _is_camera_key(k) and k not in known_keys)
         if extra:
@@ -117,7 +118,13 @@ def parse_batch(batch: dict, image_keys: list[str], state_dim: int, action_dim: 
             "features."
         )
     _check_finite(state, OBS_STATE, batch)
+    return images, prev_images, state, prev_state
 
+
+def parse_batch(batch: dict, image_keys: list[str], state_dim: int, action_dim: int,
+                training: bool, known_keys: set[str] | None = None) -> ModelInputs:
+    images, prev_images, state, prev_state = parse_observation(batch, image_keys, state_dim, known_keys)
+    b = state.shape[0]
     tokens = _require(batch, OBS_LANGUAGE_TOKENS, "Run the batch through the EvoScene preprocessor, which "
                                                   "tokenizes the `task` string.")
     mask = _require(batch, OBS_LANGUAGE_ATTENTION_MASK, "Run the batch through the EvoScene preprocessor.")
