@@ -138,3 +138,12 @@ def test_fuzz_malformed_raw_observations_through_the_preprocessor(policy):
     assert raised >= 25
     policy.reset()
     assert policy.select_action(pre({**base, "task": ["reach the marker"] * 2})).shape == (2, 4)
+
+
+def test_unknown_teacher_or_loss_hook_names_the_choices():
+    from lerobot_evoscene.teachers import TeacherError
+
+    with pytest.raises(TeacherError, match="'pi3' is not a known teacher; choose one of"):
+        EvoScenePolicy(tiny_config(teacher="pi3", loss_hooks=["rep"]))
+    with pytest.raises(ValueError, match=r"Unknown loss hook\(s\) \['nope'\].*registered hooks"):
+        EvoScenePolicy(tiny_config(loss_hooks=["nope"]))
