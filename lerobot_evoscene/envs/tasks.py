@@ -196,16 +196,18 @@ class CueGoalTask(Task):
 
 
 class ReachTask(Task):
-    """One stage, one marker: the quickest visual task to learn from scratch (the CPU demo's default)."""
+    """One stage, one marker. Clean: the marker lies about 10 cm in front of the start pose (a motion a small
+    policy learns in minutes, the CPU demo's default); Rand: anywhere within 16 cm, at least 8 cm away, so only
+    a policy that reads the marker's position from the images succeeds."""
 
     name = "reach"
     instruction = "move the gripper down onto the green marker"
     max_episode_steps = 50
-    goal_range = Ranges(0.12, 0.16)
+    clean_offset = np.array([0.10, 0.0])
+    goal_range = Ranges(0.02, 0.16)
     reach_height = TABLE_TOP_Z + 0.03  # fingers just above the marker
     radius = 0.03
-    # Markers never lie under the start pose, so no fixed motion (e.g. the demonstrations' mean) succeeds.
-    min_offset = 0.08
+    min_offset = 0.08  # no marker under the start pose: standing still or only descending never succeeds
 
     def scene_spec(self):
         from lerobot_evoscene.envs.fetch_scene import Marker, SceneSpec
@@ -213,8 +215,8 @@ class ReachTask(Task):
         return SceneSpec(markers=(Marker("goal", GREEN),))
 
     def reset(self, scene, rng, randomized):
-        self.goal_xy = sample_xy(rng, GRIP_START_XY, self.goal_range.pick(randomized), [GRIP_START_XY],
-                                 self.min_offset)
+        center = GRIP_START_XY if randomized else GRIP_START_XY + self.clean_offset
+        self.goal_xy = sample_xy(rng, center, self.goal_range.pick(randomized), [GRIP_START_XY], self.min_offset)
         scene.set_marker_xy("goal", self.goal_xy)
 
     def target(self) -> np.ndarray:

@@ -118,7 +118,7 @@ def parse_args(argv=None):
     p.add_argument("--task", default="reach", help="suite task (reach, pick_place, push, stack, cue_goal)")
     p.add_argument("--episodes", type=int, default=150, help="expert demonstrations to record")
     p.add_argument("--resolution", type=int, default=96)
-    p.add_argument("--steps", type=int, default=2500, help="lerobot-train steps")
+    p.add_argument("--steps", type=int, default=1500, help="lerobot-train steps")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--chunk-size", type=int, default=16)
     p.add_argument("--n-action-steps", type=int, default=4, help="executed actions per chunk (re-observation period)")
