@@ -3,8 +3,11 @@ one process at the same global batch."""
 
 import os
 import re
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -30,6 +33,32 @@ def run(cmd) -> str:
     return out.stdout + out.stderr
 
 
+def run_distributed(cmd, done_marker: Path, grace_s: float = 60.0) -> str:
+    """Run the 2-process job; once its last checkpoint exists and the log says training ended, allow `grace_s`
+    for the process group to exit, then end it: on a loaded 2-core box a gloo rank can hang in teardown after
+    its peer has exited, with the results already written."""
+    proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=ENV, start_new_session=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
+    deadline, ended_at = time.time() + 900, None
+    while proc.poll() is None and time.time() < deadline:
+        if ended_at is None and done_marker.exists() and any("End of training" in ln for ln in list(lines)):
+            ended_at = time.time()
+        if ended_at is not None and time.time() - ended_at > grace_s:
+            break
+        time.sleep(1)
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        assert ended_at is not None, "".join(lines)[-6000:]
+    else:
+        assert proc.returncode == 0, "".join(lines)[-6000:]
+    reader.join(timeout=10)
+    return "".join(lines)
+
+
 def logged(log: str, key: str) -> dict[int, float]:
     return {int(s): float(v) for s, v in re.findall(rf"step:(\d+) .*? {key}:([0-9.]+)", log)}
 
@@ -41,8 +70,10 @@ def test_two_processes_match_one_at_the_same_global_batch(tmp_path):
     one_log = run([BIN / "lerobot-train", *common, "--batch_size=4", f"--output_dir={tmp_path / 'one'}"])
     # accelerate's --cpu flag always starts one process; --multi_gpu goes through torchrun, and lerobot-train's
     # Accelerator(cpu=True) (policy.device=cpu) then joins the two processes over gloo.
-    two_log = run([BIN / "accelerate", "launch", "--multi_gpu", "--num_processes=2", "--num_machines=1", "--mixed_precision=no",
-         "--dynamo_backend=no", BIN / "lerobot-train", *common, "--batch_size=2", f"--output_dir={tmp_path / 'two'}"])
+    two_ckpt = tmp_path / "two" / "checkpoints" / "000003" / "pretrained_model" / "model.safetensors"
+    two_log = run_distributed([BIN / "accelerate", "launch", "--multi_gpu", "--num_processes=2", "--num_machines=1",
+                               "--mixed_precision=no", "--dynamo_backend=no", BIN / "lerobot-train", *common,
+                               "--batch_size=2", f"--output_dir={tmp_path / 'two'}"], two_ckpt)
     assert "Effective batch size: 2 x 2 = 4" in two_log
     for key in ("loss", "grdn", "act_fm", "rep", "pred", "geo"):
         a, b = logged(one_log, key), logged(two_log, key)
