@@ -56,16 +56,21 @@ def image_key(view: str) -> str:
     return f"{IMAGE_PREFIX}{_check_view(view)}"
 
 
+def teacher_column(kind: str, view: str) -> str:
+    """`teacher.<kind>.<view>` for any camera name (other datasets name their cameras freely)."""
+    return f"{TEACHER_PREFIX}{kind}.{view}"
+
+
 def depth_key(view: str) -> str:
-    return f"{TEACHER_PREFIX}depth.{_check_view(view)}"
+    return teacher_column("depth", _check_view(view))
 
 
 def intrinsics_key(view: str) -> str:
-    return f"{TEACHER_PREFIX}intrinsics.{_check_view(view)}"
+    return teacher_column("intrinsics", _check_view(view))
 
 
 def extrinsics_key(view: str) -> str:
-    return f"{TEACHER_PREFIX}extrinsics.{_check_view(view)}"
+    return teacher_column("extrinsics", _check_view(view))
 
 
 def teacher_keys(views: tuple[str, ...] = VIEWS) -> list[str]:

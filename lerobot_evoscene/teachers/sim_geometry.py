@@ -17,7 +17,7 @@ import math
 import torch
 import torch.nn.functional as F
 
-from lerobot_evoscene.data.keys import TEACHER_PREFIX
+from lerobot_evoscene.data.keys import teacher_column
 from lerobot_evoscene.teachers.base import Teacher, register_teacher, view_name
 
 DEPTH_SUBGRID = 2
@@ -28,15 +28,15 @@ MIN_DEPTH_M = 1e-3
 
 # Column names for any view name (data.keys validates against the suite's own views only).
 def depth_key(view: str) -> str:
-    return f"{TEACHER_PREFIX}depth.{view}"
+    return teacher_column("depth", view)
 
 
 def intrinsics_key(view: str) -> str:
-    return f"{TEACHER_PREFIX}intrinsics.{view}"
+    return teacher_column("intrinsics", view)
 
 
 def extrinsics_key(view: str) -> str:
-    return f"{TEACHER_PREFIX}extrinsics.{view}"
+    return teacher_column("extrinsics", view)
 
 
 def patch_grid(x: torch.Tensor, grid: int, sub: int = 1) -> torch.Tensor:
