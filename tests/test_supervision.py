@@ -161,6 +161,26 @@ def test_each_loss_decreases_when_trained_alone(name):
     assert values[-1] < 0.85 * values[0], values
 
 
+def test_rep_and_pred_decode_in_one_g3d_pass_equal_to_separate_decodes():
+    from lerobot_evoscene.supervision.geometric_anchor import decode_scenes, layer_norm_l1
+
+    policy = hooked_policy(["rep", "pred", "test_probe"])
+    decoder = policy.loss_hooks["rep"].decoder
+    calls = []
+    decoder.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
+    _, logs = policy.forward(batch_for(policy))
+    b, k = 2, len(policy.config.key_frame_offsets)
+    assert calls == [b + b * k]  # s_p and the K predicted scenes of each row, together
+    ctx = policy.loss_hooks["test_probe"].ctx
+    current, future = decode_scenes(ctx, decoder)
+    s_hat = ctx.extras["pred.scene"]
+    with torch.no_grad():
+        torch.testing.assert_close(current, decoder(ctx.s_p), atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(future, decoder(s_hat.flatten(0, 1)).unflatten(0, (b, k)), atol=1e-5, rtol=1e-5)
+        rep = layer_norm_l1(decoder(ctx.s_p), policy.loss_hooks["rep"].teacher_targets(ctx, "scene")).mean()
+    assert logs["rep"] == pytest.approx(rep.item(), rel=1e-5)
+
+
 # --- Scene Predictor --------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("n_prior,chunk,offsets", [(1, 1, (1,)), (3, 8, (2, 5, 8)), (2, 10, (1, 4)), (4, 16, (16,))])
 def test_predictor_mask_rules(n_prior, chunk, offsets):

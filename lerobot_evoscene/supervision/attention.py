@@ -1,4 +1,10 @@
-"""Query decoder shared by the anchors' heads: learned queries cross-attend to a token memory."""
+"""Cross-attention heads shared by the anchors: learned queries read a token memory.
+
+The heads are "lightweight cross-attention heads" (paper, §Geometric Anchor): each block is pre-norm
+cross-attention to the memory plus an MLP, with no self-attention among the queries. Every query is answered
+from the memory alone, which keeps a head's cost linear in its query count (256 templates per view at paper
+size) and its parameters few.
+"""
 
 from __future__ import annotations
 
@@ -15,19 +21,33 @@ def head_width(config, hidden_size: int) -> int:
     return width
 
 
+class CrossAttentionBlock(nn.Module):
+    def __init__(self, width: int, num_heads: int):
+        super().__init__()
+        self.query_norm = nn.LayerNorm(width)
+        self.attention = nn.MultiheadAttention(width, num_heads, dropout=0.0, batch_first=True)
+        self.mlp_norm = nn.LayerNorm(width)
+        self.mlp = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width))
+
+    def forward(self, queries: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        h = queries + self.attention(self.query_norm(queries), memory, memory, need_weights=False)[0]
+        return h + self.mlp(self.mlp_norm(h))
+
+
 class QueryDecoder(nn.Module):
-    """Pre-norm transformer decoder (query self-attention, cross-attention to memory, MLP), no dropout."""
+    """`depth` cross-attention blocks and a final LayerNorm: (B, Q, W) queries x (B, M, W) memory -> (B, Q, W)."""
 
     def __init__(self, width: int, num_heads: int, depth: int):
         super().__init__()
-        layer = nn.TransformerDecoderLayer(width, num_heads, dim_feedforward=4 * width, dropout=0.0,
-                                           activation="gelu", batch_first=True, norm_first=True)
-        self.layers = nn.TransformerDecoder(layer, depth)
+        self.blocks = nn.ModuleList(CrossAttentionBlock(width, num_heads) for _ in range(depth))
         self.norm = nn.LayerNorm(width)
 
     def forward(self, queries: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
-        """queries (B, Q, W), memory (B, M, W) -> (B, Q, W)."""
-        return self.norm(self.layers(queries, memory))
+        if queries.shape[0] != memory.shape[0]:  # batch-independent queries (a learned bank)
+            queries = queries.expand(memory.shape[0], -1, -1)
+        for block in self.blocks:
+            queries = block(queries, memory)
+        return self.norm(queries)
 
 
 class MemoryProjection(nn.Sequential):

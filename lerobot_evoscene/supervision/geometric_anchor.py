@@ -21,6 +21,9 @@ from lerobot_evoscene.supervision.hooks import LossContext, ModelDims, register_
 from lerobot_evoscene.supervision.targets import TeacherTargetHook
 
 QUERY_INIT_STD = 0.02
+# Future scenes (B, K, N, D) that a hook (the Scene Predictor) hands to the shared g_3D pass in prepare().
+FUTURE_SCENES_KEY = "g3d.future_scenes"
+_DECODED_KEY = "g3d.decoded"
 
 
 def layer_norm_l1(pred: torch.Tensor, target: torch.Tensor, layer_norm: bool = True) -> torch.Tensor:
@@ -44,8 +47,7 @@ class SceneDecoder(nn.Module):
     def forward(self, scene: torch.Tensor) -> torch.Tensor:
         b = scene.shape[0]
         v, t, w = self.queries.shape
-        q = self.queries.reshape(1, v * t, w).expand(b, -1, -1)
-        h = self.decoder(q, self.memory(scene.float()))
+        h = self.decoder(self.queries.reshape(1, v * t, w), self.memory(scene.float()))
         return self.proj(h).reshape(b, v, t, -1)
 
 
@@ -53,6 +55,20 @@ def build_scene_decoder(hook: TeacherTargetHook, config, dims: ModelDims) -> Sce
     return SceneDecoder(dims.hidden_size, dims.num_views, hook.grid.scene_tokens,
                         head_width(config, dims.hidden_size), config.aux_num_heads, config.decoder_depth,
                         hook.scene_dim)
+
+
+def decode_scenes(ctx: LossContext, decoder: SceneDecoder) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """(P_t (B, V, T, C), P̃ (B, K, V, T, C) or None): s_p and any future scenes in one g_3D pass, memoised.
+
+    Every scene set is decoded independently, so one pass equals separate ones; it saves a decoder launch
+    and a backward per step."""
+    if _DECODED_KEY not in ctx.extras:
+        future = ctx.extras.get(FUTURE_SCENES_KEY)
+        b = ctx.s_p.shape[0]
+        scenes = ctx.s_p if future is None else torch.cat([ctx.s_p, future.flatten(0, 1).to(ctx.s_p.dtype)])
+        out = decoder(scenes)
+        ctx.extras[_DECODED_KEY] = (out[:b], None if future is None else out[b:].unflatten(0, future.shape[:2]))
+    return ctx.extras[_DECODED_KEY]
 
 
 @register_loss_hook("rep")
@@ -64,7 +80,7 @@ class GlobalAnchorHook(TeacherTargetHook):
         self.decoder = build_scene_decoder(self, config, dims)
 
     def forward(self, ctx: LossContext) -> torch.Tensor:
-        pred = self.decoder(ctx.s_p)  # P_t: (B, V, T, C)
+        pred, _ = decode_scenes(ctx, self.decoder)  # P_t: (B, V, T, C)
         return layer_norm_l1(pred, self.teacher_targets(ctx, "scene"))
 
 
@@ -86,15 +102,15 @@ class DepthDecoder(nn.Module):
 
     def forward(self, image_hidden: torch.Tensor, s_obs: torch.Tensor, s_p: torch.Tensor) -> torch.Tensor:
         """(B, V, T_img, D), (B, V, N_obs, D), (B, N_prior, D) -> (B, V, templates, out_dim), row i = view i."""
-        b, v, t, d = image_hidden.shape
-        images = image_hidden.float()[:, None].expand(b, v, v, t, d)  # [batch, target i, source j]
+        b, v, t, _ = image_hidden.shape
+        # The projection is per token, so project once and build the V masked memories at head width.
+        images = self.memory(image_hidden.float())[:, None].expand(b, v, v, t, -1)  # [batch, target i, source j]
         masked = torch.eye(v, dtype=torch.bool, device=images.device)[None, :, :, None, None]
-        images = torch.where(masked, self.mask_embedding, images).reshape(b, v, v * t, d)
-        scene = s_p.float()[:, None].expand(b, v, -1, -1)
-        memory = torch.cat([images, s_obs.float(), scene], dim=2).flatten(0, 1)  # (B·V, M, D)
-        memory = self.memory(memory) + self.memory_pos
+        images = torch.where(masked, self.memory(self.mask_embedding), images).reshape(b, v, v * t, -1)
+        scene = self.memory(s_p.float())[:, None].expand(b, v, -1, -1)
+        memory = torch.cat([images, self.memory(s_obs.float()), scene], dim=2) + self.memory_pos
         q = (self.templates[None] + self.target_view[:, None])[None].expand(b, -1, -1, -1).flatten(0, 1)
-        return self.out(self.decoder(q, memory)).reshape(b, v, self.templates.shape[0], -1)
+        return self.out(self.decoder(q, memory.flatten(0, 1))).reshape(b, v, self.templates.shape[0], -1)
 
 
 @register_loss_hook("geo")

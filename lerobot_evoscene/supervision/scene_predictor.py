@@ -13,9 +13,10 @@ from torch import nn
 
 from lerobot_evoscene.supervision.attention import MemoryProjection, head_width
 from lerobot_evoscene.supervision.geometric_anchor import (
+    FUTURE_SCENES_KEY,
     QUERY_INIT_STD,
-    SceneDecoder,
     build_scene_decoder,
+    decode_scenes,
     layer_norm_l1,
 )
 from lerobot_evoscene.supervision.hooks import LossContext, ModelDims, register_loss_hook
@@ -75,19 +76,20 @@ class ScenePredictorHook(TeacherTargetHook):
         self.own_decoder = (None if GLOBAL_ANCHOR_HOOK in config.loss_hooks
                             else build_scene_decoder(self, config, dims))
 
-    def scene_decoder(self, ctx: LossContext) -> SceneDecoder:
-        if self.own_decoder is not None:
-            return self.own_decoder
-        return ctx.hooks[GLOBAL_ANCHOR_HOOK].decoder
-
     def prepare(self, ctx: LossContext) -> None:
         s_hat = self.predictor(ctx.state, ctx.s_p, ctx.actions, ctx.action_is_pad)
         ctx.extras[PREDICTION_KEY] = s_hat
         ctx.scene_prediction = s_hat
+        if self.own_decoder is None:
+            ctx.extras[FUTURE_SCENES_KEY] = s_hat  # decoded in the global anchor's g_3D pass
+
+    def decoded_prediction(self, ctx: LossContext) -> torch.Tensor:
+        """P̃_{t+k_i} = W_proj · g_3D(ŝ_{t+k_i}): (B, K, V, T, C)."""
+        if self.own_decoder is None:
+            return decode_scenes(ctx, ctx.hooks[GLOBAL_ANCHOR_HOOK].decoder)[1]
+        s_hat = ctx.extras[PREDICTION_KEY]
+        return self.own_decoder(s_hat.flatten(0, 1)).unflatten(0, s_hat.shape[:2])
 
     def forward(self, ctx: LossContext) -> torch.Tensor:
-        s_hat = ctx.extras[PREDICTION_KEY]
-        b, k, n, d = s_hat.shape
-        pred = self.scene_decoder(ctx)(s_hat.reshape(b * k, n, d))  # P̃_{t+k_i}: (B·K, V, T, C)
         target = self.teacher_targets(ctx, "scene", self.offsets)  # (B, K, V, T, C)
-        return layer_norm_l1(pred.reshape(target.shape), target, self.layer_norm)
+        return layer_norm_l1(self.decoded_prediction(ctx), target, self.layer_norm)
