@@ -180,6 +180,36 @@ def test_rep_and_pred_decode_in_one_g3d_pass_equal_to_separate_decodes():
         rep = layer_norm_l1(decoder(ctx.s_p), policy.loss_hooks["rep"].teacher_targets(ctx, "scene")).mean()
     assert logs["rep"] == pytest.approx(rep.item(), rel=1e-5)
 
+    # A decode asked for before the Scene Predictor handed over ŝ is redone once ŝ is there.
+    from lerobot_evoscene.supervision.geometric_anchor import FUTURE_SCENES_KEY
+
+    ctx.extras.clear()
+    assert decode_scenes(ctx, decoder)[1] is None
+    ctx.extras[FUTURE_SCENES_KEY] = s_hat
+    torch.testing.assert_close(decode_scenes(ctx, decoder)[1], future)
+
+
+def test_g3d_decodes_in_fp32_under_a_bf16_backbone():
+    policy = hooked_policy(["rep", "pred", "test_probe"], dtype="bfloat16")
+    dtypes = []
+    policy.loss_hooks["rep"].decoder.register_forward_hook(lambda module, args, out: dtypes.append(args[0].dtype))
+    _, logs = policy.forward(batch_for(policy))
+    assert policy.loss_hooks["test_probe"].ctx.s_p.dtype == torch.bfloat16
+    assert dtypes == [torch.float32] and all(torch.isfinite(torch.tensor([logs["rep"], logs["pred"]])))
+
+
+def test_scene_depth_diagnostic_refuses_a_checkpoint_without_trained_geo_weights(tmp_path):
+    from safetensors.torch import save_file
+
+    from lerobot_evoscene.tools.diagnostics import decode_scene_depth
+
+    policy = hooked_policy(["geo"])
+    policy.save_pretrained(tmp_path)
+    weights = load_file(tmp_path / "model.safetensors")
+    save_file({k: v for k, v in weights.items() if not k.startswith("loss_hooks.geo.")}, tmp_path / "model.safetensors")
+    with pytest.raises(ValueError, match="no trained `geo` head"):
+        decode_scene_depth(tmp_path, tmp_path / "no_dataset_needed", "local/none", 0)
+
 
 # --- Scene Predictor --------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("n_prior,chunk,offsets", [(1, 1, (1,)), (3, 8, (2, 5, 8)), (2, 10, (1, 4)), (4, 16, (16,))])

@@ -1,9 +1,9 @@
 """Cross-attention heads shared by the anchors: learned queries read a token memory.
 
-The heads are "lightweight cross-attention heads" (paper, §Geometric Anchor): each block is pre-norm
-cross-attention to the memory plus an MLP, with no self-attention among the queries. Every query is answered
-from the memory alone, which keeps a head's cost linear in its query count (256 templates per view at paper
-size) and its parameters few.
+The paper calls g_depth a "lightweight cross-attention head" and g_3D a "cross-attention decoder". Here each
+block is pre-norm cross-attention to the memory plus an MLP; the queries do not attend to each other (our
+choice: every query is answered from the memory alone, so a head's cost grows linearly with its query count,
+256 templates per view at paper size, and it stays small next to the policy).
 """
 
 from __future__ import annotations

@@ -61,14 +61,17 @@ def decode_scenes(ctx: LossContext, decoder: SceneDecoder) -> tuple[torch.Tensor
     """(P_t (B, V, T, C), P̃ (B, K, V, T, C) or None): s_p and any future scenes in one g_3D pass, memoised.
 
     Every scene set is decoded independently, so one pass equals separate ones; it saves a decoder launch
-    and a backward per step."""
-    if _DECODED_KEY not in ctx.extras:
-        future = ctx.extras.get(FUTURE_SCENES_KEY)
+    and a backward per step. The memo is redone if the decoder or the future scenes differ from its own."""
+    future = ctx.extras.get(FUTURE_SCENES_KEY)
+    memo = ctx.extras.get(_DECODED_KEY)
+    if memo is None or memo[0] is not decoder or memo[1] is not future:
         b = ctx.s_p.shape[0]
-        scenes = ctx.s_p if future is None else torch.cat([ctx.s_p, future.flatten(0, 1).to(ctx.s_p.dtype)])
+        # fp32 throughout: s_p may come from a bf16 VLM while ŝ = s_p + Δ is fp32 (small Δ must survive).
+        scenes = ctx.s_p.float() if future is None else torch.cat([ctx.s_p.float(), future.flatten(0, 1).float()])
         out = decoder(scenes)
-        ctx.extras[_DECODED_KEY] = (out[:b], None if future is None else out[b:].unflatten(0, future.shape[:2]))
-    return ctx.extras[_DECODED_KEY]
+        memo = (decoder, future, out[:b], None if future is None else out[b:].unflatten(0, future.shape[:2]))
+        ctx.extras[_DECODED_KEY] = memo
+    return memo[2], memo[3]
 
 
 @register_loss_hook("rep")

@@ -102,6 +102,7 @@ def decode_scene_depth(checkpoint: Path, dataset_root: Path, repo_id: str, frame
     if "geo" not in policy.loss_hooks or policy.config.teacher != "sim_geometry":
         return None
     hook = policy.loss_hooks["geo"]
+    _require_trained_head(Path(checkpoint), "geo", hook)
     grid = int(round(hook.grid.depth_tokens ** 0.5))
     ds = LeRobotDataset(repo_id, root=dataset_root, video_backend="pyav")
     item = ds[frame]
@@ -125,6 +126,21 @@ def decode_scene_depth(checkpoint: Path, dataset_root: Path, repo_id: str, frame
         decoded.append(np.exp(patches_to_image(pred[i].float(), grid, DEPTH_SUBGRID)))
         teacher.append(np.exp(patches_to_image(target, grid, DEPTH_SUBGRID)))
     return rgb, decoded, teacher, views
+
+
+def _require_trained_head(checkpoint: Path, name: str, hook) -> None:
+    """Refuse to draw from a head the checkpoint does not hold (loading re-initialises missing heads)."""
+    from safetensors import safe_open
+
+    with safe_open(str(checkpoint / "model.safetensors"), framework="pt") as f:
+        saved = set(f.keys())
+    missing = [k for k in hook.state_dict() if f"loss_hooks.{name}.{k}" not in saved]
+    if missing:
+        raise ValueError(
+            f"{checkpoint} holds no trained `{name}` head weights for this version of the head ({len(missing)} "
+            f"tensors missing, e.g. loss_hooks.{name}.{missing[0]}); it was saved by a deployment export or an "
+            "older head layout. Use a training checkpoint (checkpoints/<step>/pretrained_model) of this version."
+        )
 
 
 def scene_depth_figure(checkpoint: Path, dataset_root: Path, repo_id: str, out: Path, frame: int = 0) -> Path | None:
