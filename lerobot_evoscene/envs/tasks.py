@@ -81,6 +81,7 @@ class PickPlaceTask(Task):
     max_episode_steps = 60
     block_range = Ranges(0.10, 0.15)
     goal_range = Ranges(0.12, 0.18)
+    goal_radius = 0.03  # how close to the marker's centre the block must come to rest
 
     def scene_spec(self):
         from lerobot_evoscene.envs.fetch_scene import Block, Marker, SceneSpec
@@ -94,7 +95,7 @@ class PickPlaceTask(Task):
         scene.set_marker_xy("goal", self.goal_xy)
 
     def evaluate(self, scene):
-        ok = self.resting_at(scene, "block_red", self.goal_xy, 0.03)
+        ok = self.resting_at(scene, "block_red", self.goal_xy, self.goal_radius)
         return ok, ok
 
 
@@ -106,10 +107,7 @@ class PushTask(PickPlaceTask):
     gripper_extra_height = 0.0
     block_range = Ranges(0.08, 0.13)
     goal_range = Ranges(0.12, 0.16)
-
-    def evaluate(self, scene):
-        ok = self.resting_at(scene, "block_red", self.goal_xy, 0.04)
-        return ok, ok
+    goal_radius = 0.04
 
 
 class StackTask(Task):
