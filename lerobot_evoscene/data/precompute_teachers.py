@@ -36,7 +36,7 @@ def _batches_from_table(dataset, columns: list[str], batch_size: int):
 
 def _batches_from_sidecar(root, columns: list[str], batch_size: int):
     """Teacher data written beside the dataset by the suite's recorder (lerobot_evoscene.data.teacher_data)."""
-    data = read_columns(root, [c for c in columns if c not in ("index", "episode_index")])
+    data = read_columns(root, columns)
     for start in range(0, len(data["index"]), batch_size):
         yield {c: data[c][start : start + batch_size] for c in columns}
 

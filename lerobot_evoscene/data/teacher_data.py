@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors import safe_open
+from safetensors.torch import save_file
 
 TEACHER_DATA_DIR = "teacher_data"
 
@@ -39,8 +40,6 @@ def available_keys(root: str | Path) -> set[str]:
     files = sorted(teacher_data_dir(root).glob("episode_*.safetensors"))
     if not files:
         return set()
-    from safetensors import safe_open
-
     with safe_open(str(files[0]), framework="pt") as f:
         return set(f.keys())
 
@@ -51,7 +50,11 @@ def read_columns(root: str | Path, columns: list[str]) -> dict[str, torch.Tensor
     if not files:
         raise FileNotFoundError(f"no teacher data under {teacher_data_dir(root)}")
     wanted = list(dict.fromkeys([*columns, "index", "episode_index"]))
-    parts = [load_file(str(f)) for f in files]
+    parts = []
+    for f in files:  # only the wanted tensors: an episode file also holds every view's other columns
+        with safe_open(str(f), framework="pt") as h:
+            keys = set(h.keys())
+            parts.append({c: h.get_tensor(c) for c in wanted if c in keys})
     missing = sorted({c for p in parts for c in wanted if c not in p})
     if missing:
         raise KeyError(f"teacher data under {teacher_data_dir(root)} lacks {missing}")

@@ -56,12 +56,9 @@ class TeacherCache:
         self.depth = depth.float()
         self.scene = scene.float()
         self.metadata = dict(metadata)
+        self.camera_keys: list[str] = json.loads(self.metadata["camera_keys"])  # parsed once: targets() runs per step
         self._row_of = torch.full((int(self.index.max()) + 1 if len(self.index) else 0,), -1, dtype=torch.long)
         self._row_of[self.index] = torch.arange(len(self.index))
-
-    @property
-    def camera_keys(self) -> list[str]:
-        return json.loads(self.metadata["camera_keys"])
 
     # --- files -------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:

@@ -16,12 +16,11 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 
 from lerobot_evoscene.teachers.base import Teacher, TeacherError, TeacherGrid, register_teacher
 from lerobot_evoscene.teachers.sim_geometry import DEPTH_SUBGRID, patch_grid
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 def _local_path(model_path: str | None) -> Path:
@@ -86,8 +85,8 @@ class HFDepthTeacher(Teacher):
         b, v = images.shape[:2]
         x = F.interpolate(images.flatten(0, 1).float().to(device), size=(self.input_size, self.input_size),
                           mode="bilinear", align_corners=False)
-        mean = torch.tensor(IMAGENET_MEAN, device=device)[:, None, None]
-        std = torch.tensor(IMAGENET_STD, device=device)[:, None, None]
+        mean = torch.tensor(IMAGENET_DEFAULT_MEAN, device=device)[:, None, None]
+        std = torch.tensor(IMAGENET_DEFAULT_STD, device=device)[:, None, None]
         out = self.model(pixel_values=(x - mean) / std, output_hidden_states=True)
 
         disp = out.predicted_depth.float()  # (BV, H', W') relative inverse depth

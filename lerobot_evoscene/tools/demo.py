@@ -165,7 +165,7 @@ def main(argv=None) -> dict:
         precompute_teachers(data_root, repo_id, teacher=policy_cfg.teacher, image_size=policy_cfg.image_size,
                             template_bank_size=policy_cfg.template_bank_size,
                             scene_decoder_tokens=policy_cfg.scene_decoder_tokens,
-                            teacher_model_path=policy_cfg.teacher_model_path)
+                            teacher_model_path=policy_cfg.teacher_model_path, output=policy_cfg.teacher_cache)
     train_dir = out / "train"
     run_logged([BIN / "lerobot-train", f"--config_path={args.config}", f"--dataset.repo_id={repo_id}",
                 f"--dataset.root={data_root}", f"--output_dir={train_dir}", f"--steps={args.steps}",

@@ -103,7 +103,7 @@ def decode_scene_depth(checkpoint: Path, dataset_root: Path, repo_id: str, frame
         return None
     hook = policy.loss_hooks["geo"]
     _require_trained_head(Path(checkpoint), "geo", hook)
-    grid = int(round(hook.grid.depth_tokens ** 0.5))
+    grid = hook.grid.depth_grid
     ds = LeRobotDataset(repo_id, root=dataset_root, video_backend="pyav")
     item = ds[frame]
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
