@@ -309,7 +309,7 @@ class MultiViewCamera:
 
     def rgb(self, data: mujoco.MjData, view: str) -> np.ndarray:
         self._renderer.update_scene(data, camera=self.camera_ids[view])
-        return self._renderer.render().copy()
+        return self._renderer.render()  # a fresh array per call (no `out` given)
 
     def depth(self, data: mujoco.MjData, view: str) -> np.ndarray:
         self._renderer.enable_depth_rendering()

@@ -132,7 +132,3 @@ class EvoSceneFetchEnv(gym.Env):
             }
             for v in VIEWS
         }
-
-    @property
-    def elapsed_steps(self) -> int:
-        return self._steps
