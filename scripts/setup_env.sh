@@ -45,3 +45,31 @@ else
     echo "$WANT" > "$STAMP"
     echo "[setup] done"
 fi
+
+# torchcodec (the faster video decoder, chosen by lerobot_evoscene.data.video) needs FFmpeg's shared libraries
+# at runtime; without them LeRobot falls back to pyav. Install them where we can (root on Debian/Ubuntu, as in
+# CI), otherwise say how. Never fails the setup.
+has_ffmpeg_libs() {
+    local ldc
+    ldc="$(command -v ldconfig || echo /sbin/ldconfig)"
+    if [ -x "$ldc" ]; then
+        "$ldc" -p 2>/dev/null | grep 'libavutil\.so' >/dev/null  # no grep -q: with pipefail, SIGPIPE fails it
+    else
+        compgen -G '/usr/lib/*/libavutil.so.*' >/dev/null || compgen -G '/usr/lib/libavutil.so.*' >/dev/null
+    fi
+}
+if ! has_ffmpeg_libs; then
+    if [ -f /etc/debian_version ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "[setup] FFmpeg's shared libraries are missing (torchcodec needs them): apt-get install -y -q ffmpeg"
+        export DEBIAN_FRONTEND=noninteractive
+        if apt-get install -y -q ffmpeg >/dev/null 2>&1 \
+            || { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q ffmpeg >/dev/null 2>&1; }; then
+            echo "[setup] installed ffmpeg: dataset videos decode with torchcodec"
+        else
+            echo "[setup] could not install ffmpeg with apt-get; torchcodec needs FFmpeg's libraries, pyav is used meanwhile"
+        fi
+    else
+        echo "[setup] torchcodec needs FFmpeg's shared libraries (sudo apt-get install ffmpeg, or conda's ffmpeg);" \
+             "pyav is used meanwhile"
+    fi
+fi

@@ -22,6 +22,7 @@ from lerobot_evoscene.data.keys import (  # noqa: E402
     teacher_keys,
 )
 from lerobot_evoscene.data.record_suite import record_suite, record_suite_report  # noqa: E402
+from lerobot_evoscene.data.video import video_backend  # noqa: E402
 from lerobot_evoscene.envs import EvoSceneFetchEnvConfig  # noqa: E402
 
 RES = 64
@@ -52,7 +53,7 @@ def test_round_trip_with_future_frames_and_padding(suite_ds):
         "observation.state": [0.0, 1 / fps],
         "action": [i / fps for i in range(8)],
     }
-    ds = LeRobotDataset("local/test_pick_place", root=root, delta_timestamps=deltas, video_backend="pyav")
+    ds = LeRobotDataset("local/test_pick_place", root=root, delta_timestamps=deltas, video_backend=video_backend())
     assert ds.num_episodes == 2 and len(ds) == report.frames and ds.fps == fps
     first = ds[0]
     assert first[image_key("head")].shape == (2, 3, RES, RES)
@@ -81,7 +82,7 @@ def test_teacher_keys_round_trip_and_match_env(suite_ds):
     from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
 
     root, report = suite_ds
-    ds = LeRobotDataset("local/test_pick_place", root=root, video_backend="pyav")
+    ds = LeRobotDataset("local/test_pick_place", root=root, video_backend=video_backend())
     assert not any(k.startswith("observation.") for k in teacher_keys())
     assert not set(teacher_keys()) & set(ds.features)  # beside the table: lerobot-train never loads them
     data = read_columns(root, teacher_keys())
@@ -177,7 +178,7 @@ def test_metaworld_round_trip(tmp_path):
     report = record_metaworld_report(tmp_path / "mw", "local/mw", "reach-v3", episodes=1, seed=0)
     assert report.episodes == 1 and 0 < report.frames < 500
     deltas = {"action": [0, 1 / 80]}
-    ds = LeRobotDataset("local/mw", root=tmp_path / "mw", video_backend="pyav", delta_timestamps=deltas)
+    ds = LeRobotDataset("local/mw", root=tmp_path / "mw", video_backend=video_backend(), delta_timestamps=deltas)
     item = ds[0]
     assert item["observation.image"].shape == (3, 480, 480)
     assert item["observation.state"].shape == (4,) and item["action"].shape == (2, 4)

@@ -10,6 +10,7 @@ from helpers import tiny_config
 from teacher_data import VIEWS, camera, write_dataset
 
 from lerobot_evoscene.data.precompute_teachers import precompute_teachers
+from lerobot_evoscene.data.video import video_backend
 from lerobot_evoscene.teachers import TeacherCache, TeacherError, TeacherGrid, make_teacher
 from lerobot_evoscene.teachers.sim_geometry import (
     DEPTH_SUBGRID,
@@ -202,7 +203,7 @@ def test_recorded_sim_frame_features_equal_direct_computation(tmp_path):
     cache = TeacherCache.load(path)
     from lerobot_evoscene.data.teacher_data import read_columns
 
-    n = LeRobotDataset("local/sim", root=root, video_backend="pyav").num_frames
+    n = LeRobotDataset("local/sim", root=root, video_backend=video_backend()).num_frames
     data = read_columns(root, [f"teacher.{k}.{v}" for k in ("depth", "intrinsics", "extrinsics") for v in VIEWS])
     for i in (0, n // 2):
         row = {k: t[i].numpy() for k, t in data.items()}

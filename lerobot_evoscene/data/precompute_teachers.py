@@ -19,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from lerobot_evoscene.data.teacher_data import available_keys, read_columns
+from lerobot_evoscene.data.video import video_backend
 from lerobot_evoscene.teachers import TeacherCache, TeacherError, TeacherGrid, default_cache_path, make_teacher
 from lerobot_evoscene.teachers.cache import FORMAT_VERSION
 
@@ -66,7 +67,7 @@ def precompute_teachers(
     """Write the teacher features of every frame of the dataset at `root`; returns the file written."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    dataset = LeRobotDataset(repo_id, root=root, video_backend="pyav")
+    dataset = LeRobotDataset(repo_id, root=root, video_backend=video_backend())
     features = dataset.meta.features
     cameras = list(cameras) if cameras else list(dataset.meta.camera_keys)
     unknown = [c for c in cameras if c not in features]

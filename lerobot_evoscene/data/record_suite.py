@@ -6,7 +6,8 @@
 Keys (see ``lerobot_evoscene.data.keys``): ``observation.images.{head,wrist,external}`` (video),
 ``observation.state`` float32 (10,), ``action`` float32 (4,). Teacher data
 ``teacher.{depth,intrinsics,extrinsics}.<view>`` goes to ``<root>/teacher_data/`` beside the dataset
-(see ``lerobot_evoscene.data.teacher_data``). Read videos back with ``video_backend="pyav"``.
+(see ``lerobot_evoscene.data.teacher_data``). Read videos back with LeRobot's default decoder
+(``lerobot_evoscene.data.video.video_backend()``: torchcodec where FFmpeg loads, else pyav).
 """
 
 from __future__ import annotations
