@@ -17,6 +17,7 @@ PRIOR_MODES = ("recurrent", "cold")
 TRAIN_PRIOR_MODES = ("cold", "warm")
 TIME_SAMPLINGS = ("uniform", "beta")
 DTYPES = ("float32", "bfloat16")
+KEYPOINT_ROUTES = ("prefix", "state", "both")
 
 
 class EvoSceneConfigError(ValueError):
@@ -75,6 +76,21 @@ class EvoSceneConfig(PreTrainedConfig):
     vision_num_heads: int = 2
     vision_intermediate_size: int = 128
     freeze_vision_encoder: bool = False
+
+    # --- from-scratch visual path (model/visual_keypoints.py; off by default: the image path is then exactly
+    # Qwen2.5-VL's) ---------------------------------------------------------------------------------
+    # K spatial-softmax keypoints per view from a small conv stem (GroupNorm, coordinate channels) that reads
+    # each camera at its native resolution; 0 = off. For random-init backbones, which cannot localise alone.
+    keypoints_per_view: int = 0
+    # Where the keypoints go: "prefix" appends K tokens to each view's image tokens (masked as that view's
+    # image tokens everywhere, g_depth included); "state" adds every view's (x, y) to the expert's state token
+    # r_t (its input grows by V*K*2); "both" does both. With a prefix route a view's image segment holds the
+    # merged patches plus K tokens, and g_depth's memory counts them; the template bank and the scene-decoder
+    # queries follow the teacher's patch grid and keep their sizes.
+    keypoint_route: str = "both"
+    keypoint_channels: int = 16  # width of the conv stem
+    # Training augmentation: shift every view by up to this many pixels (edge-replicated), per sample; 0 = off.
+    random_shift_px: int = 0
 
     # --- action expert ------------------------------------------------------------------------------
     expert_width: int = 64
@@ -135,6 +151,12 @@ class EvoSceneConfig(PreTrainedConfig):
         self._check_choice("train_prior_mode", TRAIN_PRIOR_MODES)
         self._check_choice("time_sampling", TIME_SAMPLINGS)
         self._check_choice("dtype", DTYPES)
+        self._check_choice("keypoint_route", KEYPOINT_ROUTES)
+        for name in ("keypoints_per_view", "random_shift_px"):
+            if getattr(self, name) < 0:
+                raise EvoSceneConfigError(f"`{name}` must be >= 0 (0 = off), got {getattr(self, name)}.")
+        if self.keypoint_channels <= 0:
+            raise EvoSceneConfigError(f"`keypoint_channels` must be positive, got {self.keypoint_channels}.")
         for name in ("chunk_size", "n_action_steps", "num_key_frames", "n_obs_slots", "n_prior_slots",
                      "num_inference_steps", "tokenizer_max_length", "expert_width"):
             if getattr(self, name) <= 0:

@@ -12,6 +12,7 @@ from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
+from lerobot_evoscene.model.augmentation import random_shift, shift_offsets
 from lerobot_evoscene.model.evoscene_model import EvoSceneModel
 from lerobot_evoscene.model.flow_matching import interpolate, time_from_uniform, velocity_target
 from lerobot_evoscene.model.inputs import ModelInputs, parse_batch
@@ -54,7 +55,8 @@ class EvoScenePolicy(PreTrainedPolicy):
                 f"`vlm_vocab_size` ({config.vlm_vocab_size}) is smaller than the byte-level tokenizer's "
                 f"vocabulary ({byte_tokenizer_vocab_size()}); raise it."
             )
-        self.model = EvoSceneModel(config, self.state_dim, self.action_dim, num_views=len(self.image_keys))
+        self.model = EvoSceneModel(config, self.state_dim, self.action_dim, num_views=len(self.image_keys),
+                                   image_shape=tuple(config.input_features[self.image_keys[0]].shape))
         if config.dtype == "bfloat16":
             self.model.backbone.to(torch.bfloat16)
         self.loss_hooks = self._build_loss_hooks(config, dataset_meta)
@@ -69,7 +71,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         dims = ModelDims(
             hidden_size=self.model.hidden_size,
             num_views=len(self.image_keys),
-            tokens_per_image=self.model.backbone.tokens_per_image,
+            tokens_per_image=self.model.tokens_per_image,
             state_dim=self.state_dim,
             action_dim=self.action_dim,
         )
@@ -124,13 +126,16 @@ class EvoScenePolicy(PreTrainedPolicy):
         """Restart the stream of training τ and noises (tests, reproducible experiments)."""
         self._train_noise = SampleNoise(seed)
 
-    def _draw_training_noise(self, batch: dict, b: int, device, scene_frames: int):
+    def _draw_training_noise(self, batch: dict, b: int, device, scene_frames: int, shift_views: int = 0):
+        """τ's uniform, action and scene noises, and (with `shift_views`) (B, V, 2) normals for random shifts."""
         index = batch.get("index")
         index = index.reshape(-1).cpu() if torch.is_tensor(index) and index.numel() == b else torch.arange(b)
         cfg = self.config
-        u, (a, z) = self._train_noise.draw(index, device, [
-            (cfg.chunk_size, self.action_dim), (scene_frames, cfg.n_prior_slots, self.model.hidden_size)])
-        return u, a, z
+        shapes = [(cfg.chunk_size, self.action_dim), (scene_frames, cfg.n_prior_slots, self.model.hidden_size)]
+        if shift_views:  # drawn last, so the other noises are those of a run without shifts
+            shapes.append((shift_views, 2))
+        u, draws = self._train_noise.draw(index, device, shapes)
+        return (u, *draws) if shift_views else (u, *draws, None)
 
     def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False):
         b, device = inp.batch_size, inp.state.device
@@ -185,7 +190,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         # Warm prior: run the deployed path (no grad) on frame t-P; the first chunk of an episode stays cold.
         prev = ModelInputs(images=inp.prev_images, state=inp.prev_state, lang_tokens=inp.lang_tokens,
                            lang_mask=inp.lang_mask)
-        _, a_noise, z_noise = self._draw_training_noise(batch or {}, b, inp.state.device, self.model.num_scene_frames)
+        _, a_noise, z_noise, _ = self._draw_training_noise(batch or {}, b, inp.state.device,
+                                                           self.model.num_scene_frames)
         with torch.no_grad():
             _, scene = self._sample(prev, cold, noise=(a_noise, z_noise))
         warm = scene[:, self._write_back_index()]
@@ -195,7 +201,12 @@ class EvoScenePolicy(PreTrainedPolicy):
         cfg = self.config
         inp = self._inputs(batch, training=True)
         prior = self._training_prior(inp, batch)
-        prefix = self.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior)
+        b, device = inp.batch_size, inp.state.device
+        pad = cfg.random_shift_px
+        u, a_noise, z_noise, shift = self._draw_training_noise(batch, b, device, self.model.num_scene_frames,
+                                                               shift_views=len(inp.images) if pad else 0)
+        images = random_shift(inp.images, pad, shift_offsets(shift, pad)) if pad else inp.images
+        prefix = self.model.encode_prefix(images, inp.lang_tokens, inp.lang_mask, prior)
         s_p = prefix.s_p
 
         ctx = None
@@ -216,8 +227,6 @@ class EvoScenePolicy(PreTrainedPolicy):
             scene_future = s_p[:, None].expand(-1, self.model.num_scene_frames, -1, -1)
         z0 = standardize(scene_future.float()).detach()  # stop-gradient through the scene target
 
-        b, device = inp.batch_size, inp.state.device
-        u, a_noise, z_noise = self._draw_training_noise(batch, b, device, self.model.num_scene_frames)
         tau = time_from_uniform(u, cfg.time_sampling)
         actions = inp.actions.float()
         v_a, v_z = self.model.velocity(prefix, inp.state, interpolate(z0, z_noise, tau),

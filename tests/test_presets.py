@@ -27,20 +27,26 @@ def test_tiny_and_paper_presets_exist():
     assert any("tiny" in n for n in names) and "evoscene_paper.json" in names
 
 
+def paper_policy_on_meta() -> EvoScenePolicy:
+    """The paper preset at Qwen2.5-VL-3B's dimensions, random init on the meta device (no weights), no hooks."""
+    fields = json.loads((PRESETS[0].parent / "evoscene_paper.json").read_text())["policy"]
+    sizes = dict(pretrained_backbone_path=None, vlm_hidden_size=2048, vlm_num_layers=36, vlm_num_heads=16,
+                 vlm_num_kv_heads=2, vlm_intermediate_size=11008, vlm_vocab_size=151936, vision_depth=32,
+                 vision_hidden_size=1280, vision_num_heads=16, vision_intermediate_size=3420)
+    drop = ("type", "device", "pretrained_backbone_path", "dtype", "loss_hooks")
+    keep = {k: v for k, v in fields.items() if k not in drop}
+    cfg = tiny_config(**{**keep, **sizes})
+    with torch.device("meta"):
+        return EvoScenePolicy(cfg)
+
+
 def test_paper_preset_matches_appendix_a_and_builds_at_full_size():
     fields = json.loads((PRESETS[0].parent / "evoscene_paper.json").read_text())["policy"]
     assert (fields["n_obs_slots"], fields["n_prior_slots"], fields["num_key_frames"], fields["chunk_size"]) == (8, 16, 3, 50)
     assert (fields["image_size"], fields["num_inference_steps"], fields["optimizer_lr"]) == (224, 10, 1e-4)
     assert (fields["lambda_geo"], fields["lambda_rep"], fields["lambda_pred"], fields["lambda_scene_fm"]) == (0.04, 0.10, 0.10, 0.01)
-    # Qwen2.5-VL-3B's dimensions, random init on the meta device: checks head_dim / KV-head compatibility
-    # of the expert with the VLM without any weights.
-    sizes = dict(pretrained_backbone_path=None, vlm_hidden_size=2048, vlm_num_layers=36, vlm_num_heads=16,
-                 vlm_num_kv_heads=2, vlm_intermediate_size=11008, vlm_vocab_size=151936, vision_depth=32,
-                 vision_hidden_size=1280, vision_num_heads=16, vision_intermediate_size=3420)
-    keep = {k: v for k, v in fields.items() if k not in ("type", "device", "pretrained_backbone_path", "dtype")}
-    cfg = tiny_config(**{**keep, **sizes})
-    with torch.device("meta"):
-        policy = EvoScenePolicy(cfg)
+    # Checks head_dim / KV-head compatibility of the expert with the VLM without any weights.
+    policy = paper_policy_on_meta()
     expert = policy.model.expert
     assert len(expert.layers) == 36 and expert.width == 768
     assert expert.config.head_dim == 128 and expert.config.num_key_value_heads == 2

@@ -23,6 +23,7 @@ from lerobot_evoscene.model.masks import (
     to_additive,
 )
 from lerobot_evoscene.model.scene_prefix import ScenePrefix
+from lerobot_evoscene.model.visual_keypoints import VisualKeypoints
 
 
 @dataclass
@@ -33,6 +34,7 @@ class PrefixOutput:
     kv: list[tuple[torch.Tensor, torch.Tensor]]  # per VLM layer, (B, kv_heads, Lp, head_dim)
     valid: torch.Tensor  # (B, Lp) bool
     hidden: torch.Tensor  # (B, Lp, D) final VLM hidden states
+    keypoints: torch.Tensor | None = None  # (B, V, K, 2) from-scratch visual keypoints, when configured
 
     @property
     def s_p(self) -> torch.Tensor:
@@ -57,13 +59,18 @@ class PrefixOutput:
 
 
 class EvoSceneModel(nn.Module):
-    def __init__(self, cfg: EvoSceneConfig, state_dim: int, action_dim: int, num_views: int):
+    def __init__(self, cfg: EvoSceneConfig, state_dim: int, action_dim: int, num_views: int,
+                 image_shape: tuple[int, int, int] = (3, 96, 96)):
         super().__init__()
         self.cfg = cfg
         self.backbone = QwenVLBackbone(cfg)
         dims = self.backbone.dims
         d = dims.hidden_size
         self.scene_prefix = ScenePrefix(num_views, cfg.n_obs_slots, cfg.n_prior_slots, d, self.backbone.embedding_std)
+        # Built only when configured, so checkpoints without it keep their exact state-dict keys.
+        self.keypoints = (VisualKeypoints(num_views, image_shape, cfg.keypoints_per_view, cfg.keypoint_channels,
+                                          cfg.keypoint_route, d, self.backbone.embedding_std)
+                          if cfg.keypoints_per_view else None)
 
         depth = cfg.expert_depth or dims.num_layers
         if depth > dims.num_layers:
@@ -86,7 +93,7 @@ class EvoSceneModel(nn.Module):
         )
         self.num_scene_frames = cfg.num_key_frames if cfg.scene_tokens else 0
         self.n_scene_tokens = self.num_scene_frames * cfg.n_prior_slots
-        self.state_in = nn.Linear(state_dim, w)
+        self.state_in = nn.Linear(state_dim + (self.keypoints.state_features if self.keypoints else 0), w)
         self.action_in = nn.Linear(action_dim, w)
         self.scene_in = nn.Linear(d, w)  # D-wide standardized scene space -> expert width
         self.scene_token_embed = nn.Parameter(torch.zeros(self.n_scene_tokens, w))  # which key frame / slot
@@ -98,11 +105,19 @@ class EvoSceneModel(nn.Module):
     def hidden_size(self) -> int:
         return self.backbone.dims.hidden_size
 
+    @property
+    def tokens_per_image(self) -> int:
+        """Image tokens of one view in the prefix: the VLM's merged patches plus any keypoint tokens."""
+        return self.backbone.tokens_per_image + (self.keypoints.tokens_per_view if self.keypoints else 0)
+
     # --- prefix ------------------------------------------------------------------------------------
     def encode_prefix(self, images: list[torch.Tensor], lang_tokens: torch.Tensor, lang_mask: torch.Tensor,
                       prior: torch.Tensor) -> PrefixOutput:
         """One VLM pass over [images, language, obs slots, prior slots]; `prior` is (B, N_prior, D) standardized."""
         img = self.backbone.embed_images(images)
+        keypoints = self.keypoints(images) if self.keypoints is not None else None
+        if keypoints is not None and self.keypoints.to_prefix:
+            img = [torch.cat([t, k.to(t.dtype)], dim=1) for t, k in zip(img, self.keypoints.tokens(keypoints))]
         lang = self.backbone.embed_language(lang_tokens)
         obs, pri = self.scene_prefix.slot_embeddings(prior)
         dtype = lang.dtype
@@ -115,7 +130,7 @@ class EvoSceneModel(nn.Module):
         mask = to_additive(prefix_attention_mask(layout, valid), dtype)
         position_ids = torch.cumsum(valid.long(), dim=1) - 1
         hidden, kv = self.backbone.forward_prefix(embeds, mask, position_ids)
-        return PrefixOutput(layout=layout, kv=kv, valid=valid, hidden=hidden)
+        return PrefixOutput(layout=layout, kv=kv, valid=valid, hidden=hidden, keypoints=keypoints)
 
     # --- expert ------------------------------------------------------------------------------------
     def velocity(self, prefix: PrefixOutput, state: torch.Tensor, scene_t: torch.Tensor, actions_t: torch.Tensor,
@@ -125,9 +140,12 @@ class EvoSceneModel(nn.Module):
         device_type = state.device.type
         # The expert runs in float32 whatever precision the VLM uses (Appendix A).
         with torch.autocast(device_type=device_type, enabled=False) if device_type in ("cuda", "cpu") else nullcontext():
+            r_t = state.float()
+            if self.keypoints is not None and self.keypoints.to_state:
+                r_t = torch.cat([r_t, prefix.keypoints.float().flatten(1)], dim=1)
             suffix = torch.cat(
                 [
-                    self.state_in(state.float())[:, None],
+                    self.state_in(r_t)[:, None],
                     self.scene_in(scene_t.float().reshape(b, k * n, d)) + self.scene_token_embed,
                     self.action_in(actions_t.float()),
                 ],
