@@ -58,3 +58,14 @@ def test_lerobot_eval_runs_the_checkpoint_on_a_suite_task(checkpoint, tmp_path):
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
     assert list((out / "videos").rglob("*.mp4"))
+
+
+def test_scene_sensitivity_tool_reports_policy_blind_and_expert_spread(checkpoint, tmp_path):
+    out = tmp_path / "sens.json"
+    r = run([sys.executable, "-m", "lerobot_evoscene.tools.scene_sensitivity", f"--checkpoint={checkpoint}",
+             "--task=reach", "--randomized", "--scenes=4", "--actions=3", "--resolution=64", f"--out={out}"])
+    assert "cosine with expert" in r.stdout
+    res = json.loads(out.read_text())
+    assert res["scenes"] == 4 and res["expert_spread"] > 0.05  # Rand markers lie in every direction
+    for k in ("policy_spread", "policy_cosine", "blind_spread", "blind_cosine"):
+        assert -1.0 <= res[k] <= 10.0, (k, res[k])

@@ -1,0 +1,129 @@
+"""Train one suite task with the tiny preset's visual path and evaluate it three ways, with LeRobot's scripts.
+
+    python benchmarks/visual_path.py --task reach --randomized --episodes 600 --steps 4000 \
+        --out runs/visual/reach_rand [--policy-arg=--policy.random_shift_px=4 ...] [--eval-episodes 50]
+
+Stages (each skipped when its output exists, so a stopped run resumes): record expert demonstrations,
+lerobot-train, the scene-sensitivity proxy on every saved checkpoint, then lerobot-eval of the last checkpoint
+as trained, with every view dropped (`--env.view_dropout=1.0`) and untrained (initial weights), on the same
+evaluation seeds. Writes `<out>/result.json` and prints success rates with 95% Wilson intervals and the
+training wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+ENV = {"HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "WANDB_MODE": "disabled",
+       "OMP_WAIT_POLICY": "PASSIVE"}
+
+
+def run(cmd: list, log: Path) -> float:
+    print("$ " + " ".join(str(c) for c in cmd), flush=True)
+    t0 = time.time()
+    with open(log, "w") as f:
+        r = subprocess.run([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **ENV})
+    if r.returncode:
+        raise SystemExit(f"{cmd[0]} failed (exit {r.returncode}); see {log}:\n{log.read_text()[-3000:]}")
+    return time.time() - t0
+
+
+def evaluate(args, policy: Path, out: Path, dropout: float) -> dict:
+    if not (out / "eval_info.json").is_file():
+        run([BIN / "lerobot-eval", f"--policy.path={policy}", "--env.type=evoscene_fetch", f"--env.task={args.task}",
+             f"--env.randomized={str(args.randomized).lower()}", f"--env.view_dropout={dropout}",
+             f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=5", "--eval.use_async_envs=false",
+             "--policy.device=cpu", f"--seed={args.eval_seed}", f"--output_dir={out}"], out.with_suffix(".log"))
+    per_ep = json.loads((out / "eval_info.json").read_text())["per_task"][0]["metrics"]
+    return {"successes": int(sum(per_ep["successes"])), "n": len(per_ep["successes"])}
+
+
+def main() -> None:
+    from lerobot_evoscene.tools.success_stats import describe, wilson_interval
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", required=True)
+    p.add_argument("--randomized", action="store_true")
+    p.add_argument("--episodes", type=int, default=600)
+    p.add_argument("--data", type=Path, default=None, help="an existing recording to train on (else recorded)")
+    p.add_argument("--steps", type=int, default=4000)
+    p.add_argument("--save-freq", type=int, default=1000)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--n-action-steps", type=int, default=4)
+    p.add_argument("--config", type=Path, default=REPO / "policy_configs" / "evoscene_tiny.json")
+    p.add_argument("--policy-arg", action="append", default=[], help="extra --policy.* override, repeatable")
+    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--eval-seed", type=int, default=5000)
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--out", type=Path, required=True)
+    args = p.parse_args()
+    out = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    repo_id = f"local/{args.task}"
+    data = (args.data or out / "data").resolve()
+    if not (data / "meta" / "info.json").is_file():
+        run([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={data}", f"--repo-id={repo_id}",
+             f"--task={args.task}", f"--episodes={args.episodes}", "--no-teacher",
+             *(["--randomized"] if args.randomized else [])], out / "record.log")
+
+    train_dir = out / "train"
+    overrides = [f"--policy.n_action_steps={args.n_action_steps}", *args.policy_arg]
+    timing = out / "train_wall_s.json"
+    if not timing.is_file():
+        wall = run([BIN / "lerobot-train", f"--config_path={args.config}", f"--dataset.repo_id={repo_id}",
+                    f"--dataset.root={data}", f"--output_dir={train_dir}", f"--steps={args.steps}",
+                    f"--batch_size={args.batch_size}", f"--save_freq={args.save_freq}", f"--seed={args.seed}",
+                    *overrides], out / "train.log")
+        timing.write_text(json.dumps({"train_wall_s": round(wall, 1)}))
+    ckpts = sorted((p for p in (train_dir / "checkpoints").iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
+
+    sensitivity = {}
+    for c in ckpts:
+        f = out / f"sensitivity_{c.name}.json"
+        if not f.is_file():
+            run([sys.executable, "-m", "lerobot_evoscene.tools.scene_sensitivity", f"--checkpoint={c / 'pretrained_model'}",
+                 f"--task={args.task}", *(["--randomized"] if args.randomized else []), f"--out={f}"],
+                out / f"sensitivity_{c.name}.log")
+        sensitivity[int(c.name)] = json.loads(f.read_text())
+
+    last = ckpts[-1] / "pretrained_model"
+    untrained = out / "untrained" / "pretrained_model"
+    if not (untrained / "model.safetensors").is_file():
+        from lerobot_evoscene.tools.demo import save_untrained
+
+        ns = argparse.Namespace(config=args.config, seed=args.seed, n_action_steps=args.n_action_steps,
+                                chunk_size=json.loads((last / "config.json").read_text())["chunk_size"], hooks=None,
+                                policy_arg=args.policy_arg)
+        save_untrained(ns, data, repo_id, untrained)
+    rates = {"trained": evaluate(args, last, out / "eval_trained", 0.0),
+             "blind": evaluate(args, last, out / "eval_blind", 1.0),
+             "untrained": evaluate(args, untrained, out / "eval_untrained", 0.0)}
+    for r in rates.values():
+        r["pc"] = 100 * r["successes"] / r["n"]
+        r["wilson_95_pc"] = [round(100 * x, 1) for x in wilson_interval(r["successes"], r["n"])]
+    result = {"task": args.task, "randomized": args.randomized, "steps": args.steps, "batch_size": args.batch_size,
+              "n_action_steps": args.n_action_steps, "policy_args": args.policy_arg, "data": str(data),
+              "eval_seed": args.eval_seed, **json.loads(timing.read_text()), "success": rates,
+              "scene_sensitivity": {str(k): {m: round(v[m], 3) for m in ("policy_spread_ratio", "policy_cosine",
+                                                                          "blind_spread_ratio", "blind_cosine")}
+                                    for k, v in sensitivity.items()}}
+    (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    print(f"{args.task} ({'Rand' if args.randomized else 'Clean'}), {args.steps} steps, trained in "
+          f"{result['train_wall_s'] / 60:.1f} min")
+    for name, r in rates.items():
+        print(f"  {name:10s} {describe(r['successes'], r['n'])}")
+    for step, s in result["scene_sensitivity"].items():
+        print(f"  scene sensitivity at {step}: spread {s['policy_spread_ratio']:.2f}x expert, cosine "
+              f"{s['policy_cosine']:.2f} (blind: {s['blind_spread_ratio']:.2f}x, {s['blind_cosine']:.2f})")
+
+
+if __name__ == "__main__":
+    main()

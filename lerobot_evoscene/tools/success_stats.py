@@ -1,0 +1,25 @@
+"""Success rates with their uncertainty: a suite result is reported as k/n with a 95% Wilson interval."""
+
+from __future__ import annotations
+
+import math
+
+Z_95 = 1.959963984540054  # two-sided 95% normal quantile
+
+
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (stays inside [0, 1], sane at 0 and n successes)."""
+    if n <= 0:
+        raise ValueError(f"n must be positive, got {n}")
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must lie in 0..n={n}, got {successes}")
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def describe(successes: int, n: int) -> str:
+    lo, hi = wilson_interval(successes, n)
+    return f"{100 * successes / n:.0f}% ({successes}/{n}, 95% CI {100 * lo:.0f}-{100 * hi:.0f}%)"
