@@ -19,15 +19,20 @@ def test_demo_pipeline_smallest(tmp_path):
     ])
     assert summary == json.loads((out / "summary.json").read_text())
     art = summary["artifacts"]
-    for key in ("eval_info", "untrained_eval_info"):
-        assert json.loads(open(art[key]).read())["overall"]["n_episodes"] == 1
+    # Paths are relative to the output folder, so a committed or moved demo folder stays readable.
+    assert not any(str(v).startswith("/") for v in [*art.values(), *art["figures"]])
+    for key in ("eval_info", "blind_eval_info", "untrained_eval_info"):
+        assert json.loads((out / art[key]).read_text())["overall"]["n_episodes"] == 1
+    assert {"success_trained_pc", "success_blind_pc", "success_untrained_pc"} <= set(summary)
+    blind_log = (out / "logs" / "eval_blind.log").read_text()
+    assert "--env.view_dropout=1.0" in blind_log.splitlines()[0]
     assert list((out / "eval_trained" / "videos").rglob("*.mp4"))
     deploy = out / "deploy"
     for f in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json", "README.md"):
         assert (deploy / f).is_file(), f
     assert "## Evaluation" in (deploy / "README.md").read_text()
     assert len(summary["action_from_reloaded_export"]) == 4
-    pngs = [p for p in art["figures"]]
+    pngs = [str(out / p) for p in art["figures"]]
     assert any(p.endswith("trajectory.png") for p in pngs) and any(p.endswith("scene_depth.png") for p in pngs)
     for p in pngs:
         assert open(p, "rb").read(8) == b"\x89PNG\r\n\x1a\n"

@@ -3,7 +3,7 @@ the untrained policy with lerobot-eval, export a deployment checkpoint, reload i
 
     python -m lerobot_evoscene.tools.demo --out runs/demo [--task push --episodes 60 --steps 1500 ...]
 
-Sizes are parameters: the defaults finish in about half an hour on a 2-core CPU; the same command with a
+Sizes are parameters: the defaults finish in about 25 minutes on a 2-core CPU; the same command with a
 larger dataset, more steps and another preset (`--config`) is a real run.
 """
 
@@ -31,6 +31,7 @@ def run_logged(cmd: list, log: Path, env: dict | None = None) -> None:
     """Run a LeRobot script, mirror its progress lines to the console, keep the full output in `log`."""
     print("  $ " + " ".join(str(c) for c in cmd), flush=True)
     with open(log, "w") as f:
+        f.write("$ " + " ".join(str(c) for c in cmd) + "\n")  # the log says what made it
         proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 env={**os.environ, **(env or {})}, bufsize=1)
         for line in proc.stdout:
@@ -80,9 +81,11 @@ def save_untrained(args, data_root: Path, repo_id: str, dst: Path) -> Path:
     return dst
 
 
-def evaluate(policy_path: Path, out: Path, args, log: Path) -> dict:
+def evaluate(policy_path: Path, out: Path, args, log: Path, view_dropout: float = 0.0) -> dict:
+    """lerobot-eval on the demo's task; view_dropout=1.0 blanks every camera at every step (a blind policy)."""
     run_logged([BIN / "lerobot-eval", f"--policy.path={policy_path}", "--env.type=evoscene_fetch",
                 f"--env.task={args.task}", f"--env.resolution={args.resolution}",
+                f"--env.randomized={str(args.randomized).lower()}", f"--env.view_dropout={view_dropout}",
                 f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={min(args.eval_episodes, 5)}",
                 "--eval.use_async_envs=false", "--policy.device=cpu", f"--seed={args.eval_seed}",
                 f"--output_dir={out}"], log)
@@ -101,7 +104,7 @@ def act_once(deploy: Path, args) -> list[float]:
 
     policy = EvoScenePolicy.from_pretrained(deploy)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(deploy))
-    env = gym.make(GYM_IDS[args.task], resolution=args.resolution)
+    env = gym.make(GYM_IDS[args.task], resolution=args.resolution, randomized=args.randomized)
     obs, _ = env.reset(seed=args.eval_seed)
     batch = preprocess_observation({"pixels": {k: v[None] for k, v in obs["pixels"].items()},
                                     "agent_pos": obs["agent_pos"][None]})
@@ -117,6 +120,9 @@ def parse_args(argv=None):
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="where every artifact goes")
     p.add_argument("--task", default="reach", help="suite task (reach, pick_place, push, stack, cue_goal)")
     p.add_argument("--episodes", type=int, default=150, help="expert demonstrations to record")
+    p.add_argument("--randomized", action=argparse.BooleanOptionalAction, default=True,
+                   help="Rand placements (default; reach's marker can be anywhere, so only a policy that sees it "
+                        "succeeds); --no-randomized for Clean")
     p.add_argument("--resolution", type=int, default=96)
     p.add_argument("--steps", type=int, default=1500, help="lerobot-train steps")
     p.add_argument("--batch-size", type=int, default=8)
@@ -124,7 +130,7 @@ def parse_args(argv=None):
     p.add_argument("--n-action-steps", type=int, default=4, help="executed actions per chunk (re-observation period)")
     p.add_argument("--hooks", nargs="*", default=["rep", "pred", "geo"],
                    help="training-only loss hooks (Geometric Anchor rep/geo, Scene Predictor pred); --hooks alone: none")
-    p.add_argument("--eval-episodes", type=int, default=20)
+    p.add_argument("--eval-episodes", type=int, default=50, help="episodes per evaluation (three evaluations)")
     p.add_argument("--eval-seed", type=int, default=10_000, help="eval seeds differ from the recording seeds")
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="lerobot-train preset")
@@ -146,7 +152,7 @@ def main(argv=None) -> dict:
     logs = out / "logs"
     logs.mkdir()
     t0 = time.time()
-    total = 7
+    total = 8
     repo_id = f"local/{args.task}"
     data_root = out / "data" / args.task
 
@@ -154,7 +160,7 @@ def main(argv=None) -> dict:
     from lerobot_evoscene.data.record_suite import record_suite_report
 
     report = record_suite_report(data_root, repo_id, args.task, args.episodes, seed=args.seed,
-                                 resolution=args.resolution, teacher=True)
+                                 randomized=args.randomized, resolution=args.resolution, teacher=True)
     print("  " + report.summary(), flush=True)
 
     banner(2, total, f"Training EvoScene ({args.config.name}, {args.steps} steps) with lerobot-train")
@@ -175,51 +181,65 @@ def main(argv=None) -> dict:
 
     banner(3, total, f"Evaluating the trained policy with lerobot-eval ({args.eval_episodes} episodes, videos)")
     trained = evaluate(ckpt, out / "eval_trained", args, logs / "eval_trained.log")
-    banner(4, total, "Evaluating the same policy untrained (initial weights)")
+    banner(4, total, "Evaluating the trained policy with every camera view dropped (--env.view_dropout=1.0)")
+    blind = evaluate(ckpt, out / "eval_blind", args, logs / "eval_blind.log", view_dropout=1.0)
+    banner(5, total, "Evaluating the same policy untrained (initial weights)")
     untrained_ckpt = save_untrained(args, data_root, repo_id, out / "untrained" / "pretrained_model")
     untrained = evaluate(untrained_ckpt, out / "eval_untrained", args, logs / "eval_untrained.log")
 
-    banner(5, total, "Exporting the deployment checkpoint (no training-only heads)")
+    banner(6, total, "Exporting the deployment checkpoint (no training-only heads)")
     from lerobot_evoscene.tools.export import export_deployment
 
     card = (f"\n## Evaluation\n\n`{args.task}` in the EvoScene Fetch suite, {trained['n_episodes']} episodes: "
-            f"success {trained['pc_success']:.1f}% (untrained: {untrained['pc_success']:.1f}%), trained for "
+            f"success {trained['pc_success']:.1f}% (every view dropped: {blind['pc_success']:.1f}%; untrained: "
+            f"{untrained['pc_success']:.1f}%), trained for "
             f"{args.steps} steps on {args.episodes} demonstrations.\n")
     deploy = export_deployment(ckpt, out / "deploy", card_extra=card)
 
-    banner(6, total, "Reloading the exported folder with from_pretrained and acting once")
+    banner(7, total, "Reloading the exported folder with from_pretrained and acting once")
     action = act_once(deploy, args)
     print(f"  action: {action}")
 
-    banner(7, total, "Diagnostics: decoded scene depth and an end-effector trajectory")
+    banner(8, total, "Diagnostics: decoded scene depth and an end-effector trajectory")
     from lerobot_evoscene.tools.diagnostics import plot_trajectory, scene_depth_figure
 
     figures = out / "figures"
     depth_png = scene_depth_figure(ckpt, data_root, repo_id, figures / "scene_depth.png")
-    traj_png = plot_trajectory(deploy, args.task, args.resolution, args.eval_seed, figures / "trajectory.png")
+    traj_png = plot_trajectory(deploy, args.task, args.resolution, args.eval_seed, figures / "trajectory.png",
+                               randomized=args.randomized)
+
+    def rel(p: Path) -> str:  # the folder can move (or be committed): paths are relative to it
+        return str(Path(p).relative_to(out))
 
     summary = {
         "task": args.task,
+        "randomized": args.randomized,
         "success_trained_pc": trained["pc_success"],
+        "success_blind_pc": blind["pc_success"],
         "success_untrained_pc": untrained["pc_success"],
         "eval_episodes": trained["n_episodes"],
+        "eval_seed": args.eval_seed,
         "action_from_reloaded_export": action,
         "wall_time_s": round(time.time() - t0, 1),
         "artifacts": {
-            "dataset": str(data_root),
-            "training_checkpoint": str(ckpt),
-            "eval_info": str(out / "eval_trained" / "eval_info.json"),
-            "videos": str(out / "eval_trained" / "videos"),
-            "untrained_eval_info": str(out / "eval_untrained" / "eval_info.json"),
-            "deployment_checkpoint": str(deploy),
-            "figures": [str(p) for p in (depth_png, traj_png) if p],
-            "logs": str(logs),
+            "dataset": rel(data_root),
+            "training_checkpoint": rel(ckpt),
+            "eval_info": rel(out / "eval_trained" / "eval_info.json"),
+            "videos": rel(out / "eval_trained" / "videos"),
+            "blind_eval_info": rel(out / "eval_blind" / "eval_info.json"),
+            "untrained_eval_info": rel(out / "eval_untrained" / "eval_info.json"),
+            "deployment_checkpoint": rel(deploy),
+            "figures": [rel(p) for p in (depth_png, traj_png) if p],
+            "logs": rel(logs),
         },
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print("\n=== EvoScene demo finished in {:.1f} min ===".format(summary["wall_time_s"] / 60))
-    print(f"success on `{args.task}`: trained {trained['pc_success']:.1f}%  vs untrained {untrained['pc_success']:.1f}%"
-          f"  ({trained['n_episodes']} episodes each)")
+    setting = "Rand" if args.randomized else "Clean"
+    print(f"success on `{args.task}` ({setting}): trained {trained['pc_success']:.1f}%  vs every view dropped "
+          f"{blind['pc_success']:.1f}%  vs untrained {untrained['pc_success']:.1f}%  ({trained['n_episodes']} "
+          "episodes each)")
+    print(f"artifacts under {out}:")
     for name, path in summary["artifacts"].items():
         print(f"  {name:22s} {path}")
     print(f"  {'summary':22s} {out / 'summary.json'}")

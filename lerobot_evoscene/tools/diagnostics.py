@@ -26,7 +26,7 @@ def _pyplot():
     return plt
 
 
-def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int):
+def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, randomized: bool = False):
     """One episode with the policy and one with the scripted expert from the same initial state."""
     import gymnasium as gym
     from lerobot.envs.utils import preprocess_observation
@@ -38,7 +38,7 @@ def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int):
 
     policy = EvoScenePolicy.from_pretrained(policy_dir)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(policy_dir))
-    env = gym.make(GYM_IDS[task], resolution=resolution)
+    env = gym.make(GYM_IDS[task], resolution=resolution, randomized=randomized)
     obs, info = env.reset(seed=seed)
     policy.reset()
     path, success = [obs["agent_pos"][:3].copy()], False
@@ -59,9 +59,10 @@ def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int):
     return np.stack(path), (np.stack(expert_path) if expert_path else None), success
 
 
-def plot_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, out: Path) -> Path:
+def plot_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, out: Path,
+                    randomized: bool = False) -> Path:
     plt = _pyplot()
-    path, expert, success = rollout_trajectory(Path(policy_dir), task, resolution, seed)
+    path, expert, success = rollout_trajectory(Path(policy_dir), task, resolution, seed, randomized)
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
     ax.plot(*path.T, "-o", ms=2, color="tab:blue", label=f"EvoScene ({'success' if success else 'failure'})")
@@ -94,6 +95,7 @@ def decode_scene_depth(checkpoint: Path, dataset_root: Path, repo_id: str, frame
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
 
+    from lerobot_evoscene.data.video import video_backend
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
     from lerobot_evoscene.teachers.base import view_name
     from lerobot_evoscene.teachers.sim_geometry import DEPTH_SUBGRID, depth_key, log_depth_features
@@ -104,7 +106,7 @@ def decode_scene_depth(checkpoint: Path, dataset_root: Path, repo_id: str, frame
     hook = policy.loss_hooks["geo"]
     _require_trained_head(Path(checkpoint), "geo", hook)
     grid = hook.grid.depth_grid
-    ds = LeRobotDataset(repo_id, root=dataset_root, video_backend="pyav")
+    ds = LeRobotDataset(repo_id, root=dataset_root, video_backend=video_backend())
     item = ds[frame]
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     keep = {k: v for k, v in item.items() if k.startswith("observation.") or k in ("task", "index")}
@@ -189,12 +191,13 @@ def main(argv=None):
     t.add_argument("--task", required=True)
     t.add_argument("--resolution", type=int, default=96)
     t.add_argument("--seed", type=int, default=10_000)
+    t.add_argument("--randomized", action="store_true", help="Rand placements")
     t.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     if args.cmd == "scene-depth":
         print(scene_depth_figure(args.checkpoint, args.dataset_root, args.repo_id, args.out, args.frame))
     else:
-        print(plot_trajectory(args.checkpoint, args.task, args.resolution, args.seed, args.out))
+        print(plot_trajectory(args.checkpoint, args.task, args.resolution, args.seed, args.out, args.randomized))
 
 
 if __name__ == "__main__":
