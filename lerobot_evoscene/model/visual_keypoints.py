@@ -21,8 +21,8 @@ from lerobot.policies.diffusion.modeling_diffusion import SpatialSoftmax
 from torch import nn
 
 # Initial gain on the keypoint logits (LeRobot's SpatialSoftmax has no temperature): a sharper softmax at
-# init. Regressing reach's marker position from the head and external views, a gain of 4 reached a held-out
-# MSE of 0.21 at 400 steps against 0.99 with gain 1 (benchmarks/results/keypoint_stem_probe.txt).
+# init. Regressing reach's marker position from the head and external views with a 16-channel stem, a gain of 4
+# reached a held-out MSE of 0.07 at 400 steps against 0.62 with gain 1 (benchmarks/results/keypoint_stem_probe.txt).
 KEYPOINT_LOGIT_GAIN = 4.0
 
 
