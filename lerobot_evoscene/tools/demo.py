@@ -124,7 +124,7 @@ def parse_args(argv=None):
                    help="Rand placements (default; reach's marker can be anywhere, so only a policy that sees it "
                         "succeeds); --no-randomized for Clean")
     p.add_argument("--resolution", type=int, default=96)
-    p.add_argument("--steps", type=int, default=1500, help="lerobot-train steps")
+    p.add_argument("--steps", type=int, default=1000, help="lerobot-train steps")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--chunk-size", type=int, default=16)
     p.add_argument("--n-action-steps", type=int, default=4, help="executed actions per chunk (re-observation period)")
