@@ -15,16 +15,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
-import statistics
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
+from train_log import run_lerobot_train, step_windows
+
 REPO = Path(__file__).resolve().parents[1]
 PRESET = REPO / "policy_configs" / "evoscene_tiny.json"
-LOG = re.compile(r"updt_s:([0-9.]+) data_s:([0-9.]+)")  # as in supervision_step_time.py
 
 
 def ensure_dataset(root: Path, repo_id: str, episodes: int, seed: int) -> None:
@@ -34,30 +31,15 @@ def ensure_dataset(root: Path, repo_id: str, episodes: int, seed: int) -> None:
         record_suite(root, repo_id, "reach", episodes=episodes, seed=seed, randomized=True, teacher=False)
 
 
-def train(root: Path, repo_id: str, backend: str, workers: int, a, out: Path) -> tuple[list[str], str]:
-    cmd = [str(Path(sys.executable).parent / "lerobot-train"), f"--config_path={PRESET}",
-           f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", f"--dataset.video_backend={backend}",
-           f"--num_workers={workers}", f"--steps={a.steps}", f"--log_freq={a.log_freq}",
-           f"--batch_size={a.batch_size}", "--policy.device=cpu", "--policy.push_to_hub=false",
-           "--wandb.enable=false", "--save_checkpoint=false", f"--output_dir={out}"]  # fmt: skip
-    # A fixed thread count keeps the runs comparable on a shared machine (oversubscribed OpenMP spins).
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-           "OMP_NUM_THREADS": str(a.threads), "MKL_NUM_THREADS": str(a.threads),
-           "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    if r.returncode:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
-    return cmd, r.stdout + r.stderr
-
-
 def measure(root: Path, repo_id: str, backend: str, workers: int, a, tmp: Path) -> dict:
     name = f"{backend}, num_workers={workers}"
-    cmd, log = train(root, repo_id, backend, workers, a, tmp / f"{backend}_{workers}")
-    windows = [(float(u), float(d)) for u, d in LOG.findall(log)][1:]
-    if not windows:
-        raise RuntimeError(f"No updt_s/data_s lines in the lerobot-train log of {name}:\n{log[-2000:]}")
-    upd = statistics.mean(u for u, _ in windows)
-    data = statistics.mean(d for _, d in windows)
+    cmd, log = run_lerobot_train(
+        [f"--config_path={PRESET}", f"--dataset.repo_id={repo_id}", f"--dataset.root={root}",
+         f"--dataset.video_backend={backend}", f"--num_workers={workers}", f"--steps={a.steps}",
+         f"--log_freq={a.log_freq}", f"--batch_size={a.batch_size}", "--policy.device=cpu",
+         "--policy.push_to_hub=false", "--wandb.enable=false", "--save_checkpoint=false",
+         f"--output_dir={tmp / f'{backend}_{workers}'}"], a.threads)  # fmt: skip
+    upd, data, windows = step_windows(log, name)
     print(f"[{name}] data_s {data:.3f} updt_s {upd:.3f}", flush=True)
     return {"name": name, "backend": backend, "cmd": cmd, "updt": upd, "data": data,
             "data_windows": [round(d, 3) for _, d in windows], "updt_windows": [round(u, 3) for u, _ in windows]}

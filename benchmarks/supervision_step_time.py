@@ -13,17 +13,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
-import statistics
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
+
+from train_log import run_lerobot_train, step_windows
 
 REPO = Path(__file__).resolve().parents[1]
 PRESETS = {"full": REPO / "policy_configs" / "ablation_full.json",
            "off": REPO / "policy_configs" / "ablation_baseline.json"}
-LOG = re.compile(r"updt_s:([0-9.]+) data_s:([0-9.]+)")
 
 
 def ensure_dataset(root: Path, repo_id: str, task: str, episodes: int, image_size: int) -> None:
@@ -39,16 +36,9 @@ def ensure_dataset(root: Path, repo_id: str, task: str, episodes: int, image_siz
 
 def train(preset: Path, root: Path, repo_id: str, steps: int, log_freq: int, out: Path,
           threads: int) -> tuple[list[str], str]:
-    cmd = [str(Path(sys.executable).parent / "lerobot-train"), f"--config_path={preset}",
-           f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", f"--steps={steps}", f"--log_freq={log_freq}",
-           "--save_checkpoint=false", f"--output_dir={out}"]  # fmt: skip
-    # A fixed thread count keeps both runs comparable on a shared machine (oversubscribed OpenMP spins).
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-           "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    if r.returncode:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
-    return cmd, r.stdout + r.stderr
+    return run_lerobot_train([f"--config_path={preset}", f"--dataset.repo_id={repo_id}", f"--dataset.root={root}",
+                              f"--steps={steps}", f"--log_freq={log_freq}", "--save_checkpoint=false",
+                              f"--output_dir={out}"], threads)  # fmt: skip
 
 
 def main() -> None:
@@ -72,11 +62,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for name, preset in PRESETS.items():
             cmd, log = train(preset, a.root, a.repo_id, a.steps, a.log_freq, Path(tmp) / name, a.threads)
-            windows = [(float(u), float(d)) for u, d in LOG.findall(log)][1:]
-            if not windows:
-                raise RuntimeError(f"No updt_s/data_s lines in the lerobot-train log of {name}:\n{log[-2000:]}")
-            upd = statistics.mean(u for u, _ in windows)
-            data = statistics.mean(d for _, d in windows)
+            upd, data, windows = step_windows(log, name)
             means[name], upds[name] = upd + data, upd
             lines += [f"[{name}] {preset.name}: {' '.join(cmd[1:])}",
                       f"[{name}] updt_s mean {upd:.3f} (windows {[round(u, 3) for u, _ in windows]})",
