@@ -60,7 +60,7 @@ class PrefixOutput:
 
 class EvoSceneModel(nn.Module):
     def __init__(self, cfg: EvoSceneConfig, state_dim: int, action_dim: int, num_views: int,
-                 image_shape: tuple[int, int, int] = (3, 96, 96)):
+                 image_shape: tuple[int, int, int]):
         super().__init__()
         self.cfg = cfg
         self.backbone = QwenVLBackbone(cfg)
