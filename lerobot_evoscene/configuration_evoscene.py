@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
+from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
 BACKBONE_FAMILIES = ("qwen2_5_vl",)
 PRIOR_MODES = ("recurrent", "cold")
@@ -59,6 +60,8 @@ class EvoSceneConfig(PreTrainedConfig):
     scene_tokens: bool = True
     prior_mode: str = "recurrent"  # inference: "recurrent" writes ẑ^(k_K) back; "cold" = prior-off ablation
     train_prior_mode: str = "cold"  # training: "cold" learned embeddings; "warm" deployed path on frame t-P
+    # Real-time chunking guidance (LeRobot's RTCConfig); lerobot-rollout's RTC engine sets it. None: off.
+    rtc_config: RTCConfig | None = None
 
     # --- backbone (VLM) -----------------------------------------------------------------------------
     backbone: str = "qwen2_5_vl"

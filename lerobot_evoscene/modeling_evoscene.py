@@ -8,6 +8,7 @@ from pathlib import Path
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.policies.rtc.modeling_rtc import RTCProcessor
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
@@ -18,6 +19,7 @@ from lerobot_evoscene.model.flow_matching import interpolate, time_from_uniform,
 from lerobot_evoscene.model.inputs import ModelInputs, parse_batch
 from lerobot_evoscene.model.scene_prefix import standardize
 from lerobot_evoscene.model.training_noise import SampleNoise
+from lerobot_evoscene.scene_state import RecurrentSceneState
 import lerobot_evoscene.processor_evoscene  # noqa: F401  registers the tokenizer step for checkpoint reloads
 from lerobot_evoscene.model.tokenizer import (
     BYTE_TOKENIZER_NAME,
@@ -61,6 +63,8 @@ class EvoScenePolicy(PreTrainedPolicy):
             self.model.backbone.to(torch.bfloat16)
         self.loss_hooks = self._build_loss_hooks(config, dataset_meta)
         self._train_noise = SampleNoise(torch.initial_seed())
+        self._scene_state = RecurrentSceneState(config.key_frame_offsets, config.chunk_size, config.n_action_steps)
+        self.init_rtc_processor()
         self.reset()
 
     def _build_loss_hooks(self, config: EvoSceneConfig, dataset_meta) -> nn.ModuleDict:
@@ -88,33 +92,25 @@ class EvoScenePolicy(PreTrainedPolicy):
     def reset(self):
         """Start of an episode: clear the action queue and the recurrent prior of every batch row."""
         self._queue: deque[Tensor] = deque()
-        self._prior: Tensor | None = None
-        self._batch_size: int | None = None
-        self._warned_write_back = False
+        self._scene_state.reset()
 
     @property
     def scene_prior(self) -> Tensor | None:
-        """(B, N_prior, D) prior the next chunk starts from; None before the first chunk."""
-        return self._prior
+        """(B, N_prior, D) prior the next chunk starts from after n_action_steps actions; None before the first
+        chunk, and always None in cold mode."""
+        return self._scene_state.peek_prior()
+
+    def supports_rtc(self) -> bool:
+        return True
+
+    def init_rtc_processor(self) -> None:
+        """LeRobot's RTC guidance, built from `config.rtc_config` (lerobot-rollout sets it for its RTC engine)."""
+        rtc = self.config.rtc_config
+        self.rtc_processor = RTCProcessor(rtc) if rtc is not None else None
 
     def _inputs(self, batch: dict, training: bool) -> ModelInputs:
         return parse_batch(batch, self.image_keys, self.state_dim, self.action_dim, training,
                            known_keys=set(self.config.input_features))
-
-    def _write_back_index(self) -> int:
-        """Key frame matching the executed steps; nearest one (with a warning) if n_action_steps changed."""
-        offsets = list(self.config.key_frame_offsets)
-        n = self.config.n_action_steps
-        if n in offsets:
-            return offsets.index(n)
-        idx = min(range(len(offsets)), key=lambda i: abs(offsets[i] - n))
-        if not self._warned_write_back:
-            logger.warning(
-                "n_action_steps=%d matches no scene key frame %s; writing back key frame %d as the next prior.",
-                n, offsets, offsets[idx],
-            )
-            self._warned_write_back = True
-        return idx
 
     def _noise(self, b: int, device) -> tuple[Tensor, Tensor]:
         cfg = self.config
@@ -137,48 +133,59 @@ class EvoScenePolicy(PreTrainedPolicy):
         u, draws = self._train_noise.draw(index, device, shapes)
         return (u, *draws) if shift_views else (u, *draws, None)
 
-    def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False):
+    def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False,
+                action_guidance=None):
         b, device = inp.batch_size, inp.state.device
         a_noise, z_noise = noise if noise is not None else self._noise(b, device)
         actions, scene, _ = self.model.sample(
             inp.images, inp.lang_tokens, inp.lang_mask, prior, inp.state, a_noise, z_noise,
-            recompute_prefix=recompute_prefix,
+            recompute_prefix=recompute_prefix, action_guidance=action_guidance,
         )
         return actions, scene
 
-    def _inference_prior(self, b: int) -> Tensor:
-        if self.config.prior_mode == "recurrent" and self._prior is not None:
-            return self._prior
-        return self.model.scene_prefix.first_chunk_prior(b)
+    def _rtc_guidance(self, prev_chunk_left_over, inference_delay, execution_horizon):
+        if self.rtc_processor is None or not self.config.rtc_config.enabled or prev_chunk_left_over is None:
+            return None
+        rtc = self.rtc_processor
 
-    def _check_batch_size(self, b: int) -> None:
-        if self._batch_size is None:
-            self._batch_size = b
-        elif b != self._batch_size:
-            raise RuntimeError(
-                f"Batch size changed from {self._batch_size} to {b} without policy.reset(): the recurrent scene "
-                "prior and the action queue are held per batch row. Call policy.reset() at the start of each "
-                "rollout (lerobot-eval does)."
-            )
+        def guide(x, t, v_actions):
+            return rtc.denoise_step(x_t=x, prev_chunk_left_over=prev_chunk_left_over,
+                                    inference_delay=inference_delay or 0, time=t,
+                                    original_denoise_step_partial=v_actions, execution_horizon=execution_horizon)
+
+        return guide
 
     @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], noise=None, **kwargs) -> Tensor:
-        """(B, chunk_size, A) actions from the current prior; does not advance the prior (select_action does)."""
+    def predict_action_chunk(self, batch: dict[str, Tensor], noise=None, executed_steps: int | None = None,
+                             inference_delay: int | None = None, prev_chunk_left_over: Tensor | None = None,
+                             execution_horizon: int | None = None, **kwargs) -> Tensor:
+        """(B, chunk_size, A) actions, and the recurrent prior advanced past the previous chunk.
+
+        In recurrent mode the previous chunk's scene at the key frame of `executed_steps` (its actions that ran
+        before this observation was taken) becomes this chunk's prior. Left out, the count is read from
+        `prev_chunk_left_over` (real-time chunking: the left-over's first action is the first one not yet
+        run), else taken as `n_action_steps`; see lerobot_evoscene/scene_state.py for each LeRobot path. With
+        `config.rtc_config` set, `prev_chunk_left_over` and `inference_delay` also guide the actions (LeRobot's
+        RTCProcessor, inside the joint Euler loop; the scene tokens are not guided). `reset()` starts over.
+        """
         inp = self._inputs(batch, training=False)
-        self._check_batch_size(inp.batch_size)
-        actions, _ = self._sample(inp, self._inference_prior(inp.batch_size), noise)
+        ticket = self._scene_state.begin(inp.batch_size, executed_steps, prev_chunk_left_over)
+        recurrent = self.config.prior_mode == "recurrent"
+        prior = ticket.prior if recurrent and ticket.prior is not None else \
+            self.model.scene_prefix.first_chunk_prior(inp.batch_size)
+        guidance = self._rtc_guidance(prev_chunk_left_over, inference_delay, execution_horizon)
+        actions, scene = self._sample(inp, prior, noise, action_guidance=guidance)
+        self._scene_state.commit(ticket, scene if recurrent else None, actions)
         return actions
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise=None, **kwargs) -> Tensor:
-        inp = self._inputs(batch, training=False)
-        self._check_batch_size(inp.batch_size)
         if not self._queue:
-            actions, scene = self._sample(inp, self._inference_prior(inp.batch_size), noise)
-            if self.config.prior_mode == "recurrent":
-                # ẑ^(k_K): the scene after the executed steps becomes the next chunk's prior.
-                self._prior = scene[:, self._write_back_index()].clone()
+            # The queue ran dry, so exactly n_action_steps actions of the last chunk were executed.
+            actions = self.predict_action_chunk(batch, noise=noise, executed_steps=self.config.n_action_steps)
             self._queue.extend(actions[:, : self.config.n_action_steps].transpose(0, 1))
+        else:
+            self._scene_state.check_batch_size(self._inputs(batch, training=False).batch_size)
         return self._queue.popleft()
 
     # --- training ----------------------------------------------------------------------------------
@@ -194,7 +201,7 @@ class EvoScenePolicy(PreTrainedPolicy):
                                                            self.model.num_scene_frames)
         with torch.no_grad():
             _, scene = self._sample(prev, cold, noise=(a_noise, z_noise))
-        warm = scene[:, self._write_back_index()]
+        warm = scene[:, self._scene_state.key_frame_index(self.config.n_action_steps)]
         return torch.where(inp.prev_is_pad[:, None, None], cold, warm)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:

@@ -162,7 +162,7 @@ class EvoSceneModel(nn.Module):
 
     # --- sampling ----------------------------------------------------------------------------------
     def sample(self, images, lang_tokens, lang_mask, prior, state, action_noise, scene_noise,
-               recompute_prefix: bool = False) -> tuple[torch.Tensor, torch.Tensor, PrefixOutput]:
+               recompute_prefix: bool = False, action_guidance=None) -> tuple[torch.Tensor, torch.Tensor, PrefixOutput]:
         """Euler-integrate actions and scene tokens jointly from noise.
 
         The prefix runs once and its cache is reused by every step; `recompute_prefix=True` re-encodes it at
@@ -174,5 +174,6 @@ class EvoSceneModel(nn.Module):
             p = self.encode_prefix(images, lang_tokens, lang_mask, prior) if recompute_prefix else prefix
             return self.velocity(p, state, z, a, tau)
 
-        actions, scene = euler_integrate(velocity, action_noise, scene_noise, self.cfg.num_inference_steps)
+        actions, scene = euler_integrate(velocity, action_noise, scene_noise, self.cfg.num_inference_steps,
+                                         action_guidance=action_guidance)
         return actions, scene, prefix

@@ -25,15 +25,35 @@ def velocity_target(x0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
 
 
 VelocityFn = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+# (actions x_τ, τ as a float, x -> v_actions at the current scene tokens) -> guided v_actions; LeRobot's
+# RTCProcessor.denoise_step has this shape.
+ActionGuidance = Callable[[torch.Tensor, float, Callable[[torch.Tensor], torch.Tensor]], torch.Tensor]
 
 
-def euler_integrate(velocity: VelocityFn, actions: torch.Tensor, scene: torch.Tensor, num_steps: int):
-    """Integrate from τ=1 (noise) to τ=0; `velocity(actions, scene, tau) -> (v_actions, v_scene)`."""
+def euler_integrate(velocity: VelocityFn, actions: torch.Tensor, scene: torch.Tensor, num_steps: int,
+                    action_guidance: ActionGuidance | None = None):
+    """Integrate from τ=1 (noise) to τ=0; `velocity(actions, scene, tau) -> (v_actions, v_scene)`.
+
+    `action_guidance` steers only the action velocity (real-time chunking's inpainting of the previous chunk's
+    left-over); the scene tokens keep their own velocity, computed in the same expert pass, and follow the
+    guided actions through the later steps of the shared integration.
+    """
     dt = -1.0 / num_steps
     b = actions.shape[0]
     for i in range(num_steps):
-        tau = torch.full((b,), 1.0 + i * dt, device=actions.device, dtype=torch.float32)
-        v_a, v_s = velocity(actions, scene, tau)
+        t = 1.0 + i * dt
+        tau = torch.full((b,), t, device=actions.device, dtype=torch.float32)
+        if action_guidance is None:
+            v_a, v_s = velocity(actions, scene, tau)
+        else:
+            out = {}
+
+            def v_actions(x, scene=scene, tau=tau, out=out):
+                v, out["scene"] = velocity(x, scene, tau)
+                return v
+
+            v_a = action_guidance(actions, t, v_actions)
+            v_s = out["scene"].detach()
         actions = actions + dt * v_a
         scene = scene + dt * v_s
     return actions, scene
