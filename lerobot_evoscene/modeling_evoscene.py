@@ -146,6 +146,12 @@ class EvoScenePolicy(PreTrainedPolicy):
     def _rtc_guidance(self, prev_chunk_left_over, inference_delay, execution_horizon):
         if self.rtc_processor is None or not self.config.rtc_config.enabled or prev_chunk_left_over is None:
             return None
+        if torch.is_inference_mode_enabled():
+            raise RuntimeError(
+                "Real-time-chunking guidance differentiates through the denoiser step, which torch.inference_mode() "
+                "forbids: call predict_action_chunk under torch.no_grad() (as lerobot-rollout's RTC engine does), or "
+                "leave prev_chunk_left_over out."
+            )
         rtc = self.rtc_processor
 
         def guide(x, t, v_actions):
@@ -169,11 +175,11 @@ class EvoScenePolicy(PreTrainedPolicy):
         RTCProcessor, inside the joint Euler loop; the scene tokens are not guided). `reset()` starts over.
         """
         inp = self._inputs(batch, training=False)
+        guidance = self._rtc_guidance(prev_chunk_left_over, inference_delay, execution_horizon)
         ticket = self._scene_state.begin(inp.batch_size, executed_steps, prev_chunk_left_over)
         recurrent = self.config.prior_mode == "recurrent"
         prior = ticket.prior if recurrent and ticket.prior is not None else \
             self.model.scene_prefix.first_chunk_prior(inp.batch_size)
-        guidance = self._rtc_guidance(prev_chunk_left_over, inference_delay, execution_horizon)
         actions, scene = self._sample(inp, prior, noise, action_guidance=guidance)
         self._scene_state.commit(ticket, scene if recurrent else None, actions)
         return actions

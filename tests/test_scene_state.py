@@ -166,6 +166,14 @@ def test_rtc_guidance_pulls_the_delayed_actions_towards_the_left_over():
     err_guided = (guided[:3] - left[:3]).abs().mean()
     err_free = (free[:3] - left[:3]).abs().mean()
     assert err_guided < 0.5 * err_free
+    # Scene tokens do not attend to actions, so the guided chunk hands on the same next prior.
+    guided_prior = p._scene_state.peek_prior(5)
+    p.reset()
+    p.predict_action_chunk(first, noise=noise)
+    p.predict_action_chunk(second, noise=noise, executed_steps=2)
+    torch.testing.assert_close(p._scene_state.peek_prior(5), guided_prior, rtol=0, atol=0)
+    with torch.inference_mode(), pytest.raises(RuntimeError, match="no_grad"):
+        p.predict_action_chunk(second, noise=noise, inference_delay=3, prev_chunk_left_over=left)
     # Without a left-over (the first chunk of an episode) nothing is guided.
     p.reset()
     q = build()

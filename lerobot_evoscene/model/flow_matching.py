@@ -35,8 +35,8 @@ def euler_integrate(velocity: VelocityFn, actions: torch.Tensor, scene: torch.Te
     """Integrate from τ=1 (noise) to τ=0; `velocity(actions, scene, tau) -> (v_actions, v_scene)`.
 
     `action_guidance` steers only the action velocity (real-time chunking's inpainting of the previous chunk's
-    left-over); the scene tokens keep their own velocity, computed in the same expert pass, and follow the
-    guided actions through the later steps of the shared integration.
+    left-over). The scene tokens keep their own velocity from the same expert pass; they do not attend to the
+    action tokens (block-causal expert mask), so guidance leaves them, and the next prior, unchanged.
     """
     dt = -1.0 / num_steps
     b = actions.shape[0]
