@@ -6,7 +6,7 @@
 Stages (each skipped when its output exists, so a stopped run resumes): record expert demonstrations,
 lerobot-train, the scene-sensitivity proxy on every saved checkpoint, then lerobot-eval of the last checkpoint
 as trained, with every view dropped (`--env.view_dropout=1.0`) and untrained (initial weights), on the same
-evaluation seeds. Writes `<out>/result.json` and prints success rates with 95% Wilson intervals and the
+evaluation seeds, the three side by side. Writes `<out>/result.json` and prints success rates with 95% Wilson intervals and the
 training wall time.
 """
 
@@ -36,14 +36,26 @@ def run(cmd: list, log: Path) -> float:
     return time.time() - t0
 
 
-def evaluate(args, policy: Path, out: Path, dropout: float) -> dict:
-    if not (out / "eval_info.json").is_file():
-        run([BIN / "lerobot-eval", f"--policy.path={policy}", "--env.type=evoscene_fetch", f"--env.task={args.task}",
-             f"--env.randomized={str(args.randomized).lower()}", f"--env.view_dropout={dropout}",
-             f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=5", "--eval.use_async_envs=false",
-             "--policy.device=cpu", f"--seed={args.eval_seed}", f"--output_dir={out}"], out.with_suffix(".log"))
-    per_ep = json.loads((out / "eval_info.json").read_text())["per_task"][0]["metrics"]
-    return {"successes": int(sum(per_ep["successes"])), "n": len(per_ep["successes"])}
+def eval_command(args, policy: Path, out: Path, dropout: float) -> list:
+    return [BIN / "lerobot-eval", f"--policy.path={policy}", "--env.type=evoscene_fetch", f"--env.task={args.task}",
+            f"--env.randomized={str(args.randomized).lower()}", f"--env.view_dropout={dropout}",
+            f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=10", "--eval.use_async_envs=false",
+            "--policy.device=cpu", f"--seed={args.eval_seed}", f"--output_dir={out}"]
+
+
+def evaluate_all(args, runs: dict[str, tuple[Path, float]], out: Path) -> dict:
+    """lerobot-eval of each (policy, view dropout), side by side (rendering-bound, one thread each)."""
+    from lerobot_evoscene.tools.demo import run_side_by_side
+
+    todo = {name: (eval_command(args, policy, out / f"eval_{name}", dropout), out / f"eval_{name}.log")
+            for name, (policy, dropout) in runs.items() if not (out / f"eval_{name}" / "eval_info.json").is_file()}
+    if todo:
+        run_side_by_side(todo, env=ENV)
+    rates = {}
+    for name in runs:
+        per_ep = json.loads((out / f"eval_{name}" / "eval_info.json").read_text())["per_task"][0]["metrics"]
+        rates[name] = {"successes": int(sum(per_ep["successes"])), "n": len(per_ep["successes"])}
+    return rates
 
 
 def main() -> None:
@@ -103,9 +115,7 @@ def main() -> None:
                                 chunk_size=json.loads((last / "config.json").read_text())["chunk_size"], hooks=None,
                                 policy_arg=args.policy_arg)
         save_untrained(ns, data, repo_id, untrained)
-    rates = {"trained": evaluate(args, last, out / "eval_trained", 0.0),
-             "blind": evaluate(args, last, out / "eval_blind", 1.0),
-             "untrained": evaluate(args, untrained, out / "eval_untrained", 0.0)}
+    rates = evaluate_all(args, {"trained": (last, 0.0), "blind": (last, 1.0), "untrained": (untrained, 0.0)}, out)
     for r in rates.values():
         r["pc"] = 100 * r["successes"] / r["n"]
         r["wilson_95_pc"] = [round(100 * x, 1) for x in wilson_interval(r["successes"], r["n"])]

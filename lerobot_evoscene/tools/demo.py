@@ -81,15 +81,40 @@ def save_untrained(args, data_root: Path, repo_id: str, dst: Path) -> Path:
     return dst
 
 
-def evaluate(policy_path: Path, out: Path, args, log: Path, view_dropout: float = 0.0) -> dict:
+def eval_command(policy_path: Path, out: Path, args, view_dropout: float = 0.0) -> list:
     """lerobot-eval on the demo's task; view_dropout=1.0 blanks every camera at every step (a blind policy)."""
-    run_logged([BIN / "lerobot-eval", f"--policy.path={policy_path}", "--env.type=evoscene_fetch",
-                f"--env.task={args.task}", f"--env.resolution={args.resolution}",
-                f"--env.randomized={str(args.randomized).lower()}", f"--env.view_dropout={view_dropout}",
-                f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={min(args.eval_episodes, 5)}",
-                "--eval.use_async_envs=false", "--policy.device=cpu", f"--seed={args.eval_seed}",
-                f"--output_dir={out}"], log)
-    return json.loads((out / "eval_info.json").read_text())["overall"]
+    return [BIN / "lerobot-eval", f"--policy.path={policy_path}", "--env.type=evoscene_fetch",
+            f"--env.task={args.task}", f"--env.resolution={args.resolution}",
+            f"--env.randomized={str(args.randomized).lower()}", f"--env.view_dropout={view_dropout}",
+            f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={min(args.eval_episodes, 10)}",
+            "--eval.use_async_envs=false", "--policy.device=cpu", f"--seed={args.eval_seed}", f"--output_dir={out}"]
+
+
+def run_side_by_side(jobs: dict[str, tuple[list, Path]], env: dict | None = None) -> None:
+    """Run LeRobot scripts as concurrent processes, one thread each, every output in its own log.
+
+    An evaluation here is bound by single-threaded MuJoCo rendering, so evaluations side by side use every
+    core where one after another leave all but one idle.
+    """
+    procs = {}
+    for name, (cmd, log) in jobs.items():
+        print(f"  [{name}] $ " + " ".join(str(c) for c in cmd), flush=True)
+        f = open(log, "w")
+        f.write("$ " + " ".join(str(c) for c in cmd) + "\n")
+        f.flush()
+        job_env = {**os.environ, **(env or {}), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        procs[name] = (subprocess.Popen([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, env=job_env),
+                       f, log)
+    failed = []
+    for name, (proc, f, log) in procs.items():
+        proc.wait()
+        f.close()
+        if proc.returncode != 0:
+            failed.append(f"{name} (exit {proc.returncode}, full log {log}):\n{log.read_text()[-2000:]}")
+        else:
+            print(f"  [{name}] done", flush=True)
+    if failed:
+        raise RuntimeError("lerobot-eval failed for " + "\n".join(failed))
 
 
 def act_once(deploy: Path, args) -> list[float]:
@@ -152,7 +177,7 @@ def main(argv=None) -> dict:
     logs = out / "logs"
     logs.mkdir()
     t0 = time.time()
-    total = 8
+    total = 6
     repo_id = f"local/{args.task}"
     data_root = out / "data" / args.task
 
@@ -179,15 +204,19 @@ def main(argv=None) -> dict:
                 *policy_overrides(args)], logs / "train.log")
     ckpt = train_dir / "checkpoints" / "last" / "pretrained_model"
 
-    banner(3, total, f"Evaluating the trained policy with lerobot-eval ({args.eval_episodes} episodes, videos)")
-    trained = evaluate(ckpt, out / "eval_trained", args, logs / "eval_trained.log")
-    banner(4, total, "Evaluating the trained policy with every camera view dropped (--env.view_dropout=1.0)")
-    blind = evaluate(ckpt, out / "eval_blind", args, logs / "eval_blind.log", view_dropout=1.0)
-    banner(5, total, "Evaluating the same policy untrained (initial weights)")
     untrained_ckpt = save_untrained(args, data_root, repo_id, out / "untrained" / "pretrained_model")
-    untrained = evaluate(untrained_ckpt, out / "eval_untrained", args, logs / "eval_untrained.log")
+    banner(3, total, f"Evaluating with lerobot-eval, {args.eval_episodes} episodes each, side by side: the trained "
+                     "policy (videos), the same with every camera view dropped (--env.view_dropout=1.0), and the "
+                     "policy untrained (initial weights)")
+    runs = {"trained": (ckpt, 0.0), "blind": (ckpt, 1.0), "untrained": (untrained_ckpt, 0.0)}
+    run_side_by_side({name: (eval_command(policy, out / f"eval_{name}", args, dropout), logs / f"eval_{name}.log")
+                      for name, (policy, dropout) in runs.items()})
+    trained, blind, untrained = (json.loads((out / f"eval_{name}" / "eval_info.json").read_text())["overall"]
+                                 for name in runs)
+    for name, r in zip(runs, (trained, blind, untrained)):
+        print(f"  {name:10s} success {r['pc_success']:.1f}% over {r['n_episodes']} episodes")
 
-    banner(6, total, "Exporting the deployment checkpoint (no training-only heads)")
+    banner(4, total, "Exporting the deployment checkpoint (no training-only heads)")
     from lerobot_evoscene.tools.export import export_deployment
 
     card = (f"\n## Evaluation\n\n`{args.task}` in the EvoScene Fetch suite, {trained['n_episodes']} episodes: "
@@ -196,11 +225,11 @@ def main(argv=None) -> dict:
             f"{args.steps} steps on {args.episodes} demonstrations.\n")
     deploy = export_deployment(ckpt, out / "deploy", card_extra=card)
 
-    banner(7, total, "Reloading the exported folder with from_pretrained and acting once")
+    banner(5, total, "Reloading the exported folder with from_pretrained and acting once")
     action = act_once(deploy, args)
     print(f"  action: {action}")
 
-    banner(8, total, "Diagnostics: decoded scene depth and an end-effector trajectory")
+    banner(6, total, "Diagnostics: decoded scene depth and an end-effector trajectory")
     from lerobot_evoscene.tools.diagnostics import plot_trajectory, scene_depth_figure
 
     figures = out / "figures"
