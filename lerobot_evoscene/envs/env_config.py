@@ -1,5 +1,8 @@
 """LeRobot env plugin: ``--env.type=evoscene_fetch --env.task=<task>[,<task>...]``.
 
+Scheduled scene events: ``--env.events='occlude:goal@8;drop_views@20'`` (syntax in
+``lerobot_evoscene.envs.events``); the memory tasks' period: ``--env.reobserve_steps=4``.
+
 Imported by every LeRobot command through plugin discovery, so it imports neither mujoco nor
 gymnasium-robotics: the envs are built inside picklable factories (also in forkserver workers).
 Feature keys match what ``lerobot_evoscene.data.record_suite`` writes, so a policy trained on the
@@ -16,8 +19,9 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
 from lerobot_evoscene.data.keys import ACTION_DIM, ACTION_KEY, STATE_DIM, STATE_KEY, VIEWS, env_pixels_key, image_key
+from lerobot_evoscene.envs.events import parse_events
 from lerobot_evoscene.envs.registration import gym_id
-from lerobot_evoscene.envs.tasks import TASK_NAMES
+from lerobot_evoscene.envs.tasks import REOBSERVE_STEPS, TASK_NAMES
 
 ENV_TYPE = "evoscene_fetch"
 
@@ -53,6 +57,11 @@ class EvoSceneFetchEnvConfig(EnvConfig):
     view_dropout: float = 0.0
     # None: each task's own length (60-80 steps).
     episode_length: int | None = None
+    # Scheduled scene events of every episode, 'KIND[:TARGET[:DX,DY]]@STEP' joined by ';' (envs/events.py);
+    # the memory tasks add their own cue events. Empty: none.
+    events: str = ""
+    # Memory tasks: steps the policy executes per chunk call; cue and delay last whole periods of it.
+    reobserve_steps: int = REOBSERVE_STEPS
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
     )
@@ -72,6 +81,12 @@ class EvoSceneFetchEnvConfig(EnvConfig):
             raise ValueError(f"--env.view_dropout is a probability in [0, 1], got {self.view_dropout!r}.")
         if self.episode_length is not None and self.episode_length <= 0:
             raise ValueError(f"--env.episode_length must be a positive int or None, got {self.episode_length!r}.")
+        if isinstance(self.events, str):
+            parse_events(self.events, field="--env.events")  # object names are checked when an env is built
+        else:
+            raise ValueError(f"--env.events is one string of ';'-separated events, got {self.events!r}.")
+        if isinstance(self.reobserve_steps, bool) or not isinstance(self.reobserve_steps, int) or self.reobserve_steps <= 0:
+            raise ValueError(f"--env.reobserve_steps must be a positive int (steps per chunk call), got {self.reobserve_steps!r}.")
         for v in VIEWS:
             self.features[env_pixels_key(v)] = PolicyFeature(
                 type=FeatureType.VISUAL, shape=(self.resolution, self.resolution, 3)
@@ -93,6 +108,8 @@ class EvoSceneFetchEnvConfig(EnvConfig):
             "randomized": self.randomized,
             "view_dropout": self.view_dropout,
             "episode_length": self.episode_length,
+            "events": self.events,
+            "reobserve_steps": self.reobserve_steps,
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:

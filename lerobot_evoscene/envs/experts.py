@@ -146,12 +146,29 @@ class ReachExpert:
         return action(toward(env.scene.grip_pos(), env.task_obj.target(), gain=3.0, max_speed=0.5), CLOSE)
 
 
+class HoldThenReachExpert:
+    """Memory tasks: no-op actions until the decision step (the pose every episode shares), then straight to
+    the target the hidden fact names (the expert knows it; a policy must remember it)."""
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self, env) -> np.ndarray:
+        task = env.task_obj
+        if env._steps < task.decision_step:
+            return np.zeros(4, dtype=np.float32)
+        return action(toward(env.scene.grip_pos(), task.target(), gain=3.0, max_speed=0.5), 0.0)
+
+
 EXPERTS = {
     "pick_place": PickPlaceExpert,
     "push": PushExpert,
     "stack": StackExpert,
     "cue_goal": CueGoalExpert,
     "reach": ReachExpert,
+    "remember_side": HoldThenReachExpert,
+    "occluded_reach": HoldThenReachExpert,
+    "remember_color": HoldThenReachExpert,
 }
 
 

@@ -23,6 +23,7 @@ import numpy as np  # noqa: E402
 from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv  # noqa: E402
 
 from lerobot_evoscene.data.keys import DEPTH_MAX_M, VIEWS  # noqa: E402
+from lerobot_evoscene.envs.events import OCCLUDER, OCCLUDER_HALF, OCCLUDER_RGBA  # noqa: E402
 
 FETCH_ASSETS = Path(gymnasium_robotics.__file__).parent / "envs" / "assets"
 
@@ -81,10 +82,37 @@ class Lamp:
 
 
 @dataclass(frozen=True)
+class Prop:
+    """A box without collision (a cue cube, a candidate cube, a cover), placed by the task or by events.
+
+    ``pos`` is its centre; a ``hidden`` prop is invisible until a ``show`` (or ``occlude``) event.
+    """
+
+    name: str
+    rgba: tuple[float, float, float, float]
+    half: tuple[float, float, float]
+    pos: tuple[float, float, float] = (1.3, 0.75, TABLE_TOP_Z + BLOCK_HALF)
+    hidden: bool = False
+
+
+def occluder_prop() -> Prop:
+    return Prop(OCCLUDER, OCCLUDER_RGBA, OCCLUDER_HALF, (1.3, 0.75, TABLE_TOP_Z + OCCLUDER_HALF[2]), hidden=True)
+
+
+@dataclass(frozen=True)
 class SceneSpec:
     blocks: tuple[Block, ...] = ()
     markers: tuple[Marker, ...] = ()
     lamps: tuple[Lamp, ...] = field(default_factory=tuple)
+    props: tuple[Prop, ...] = ()
+
+    def object_names(self) -> tuple[str, ...]:
+        return tuple(o.name for group in (self.blocks, self.markers, self.lamps, self.props) for o in group)
+
+    def with_occluder(self) -> SceneSpec:
+        if OCCLUDER in self.object_names():
+            return self
+        return SceneSpec(self.blocks, self.markers, self.lamps, (*self.props, occluder_prop()))
 
 
 def _fmt(v) -> str:
@@ -113,6 +141,12 @@ def scene_xml(spec: SceneSpec) -> str:
             f'<body name="{lamp.name}" pos="{_fmt(lamp.pos)}">'
             f'<geom name="{lamp.name}" type="sphere" size="{lamp.radius}" contype="0" conaffinity="0" '
             f'rgba="0.5 0.5 0.5 1"/></body>'
+        )
+    for p in spec.props:
+        bodies.append(
+            f'<body name="{p.name}" pos="{_fmt(p.pos)}">'
+            f'<geom name="{p.name}" type="box" size="{_fmt(p.half)}" contype="0" conaffinity="0" '
+            f'rgba="{_fmt(p.rgba)}"/></body>'
         )
     return f"""<mujoco model="evoscene_fetch">
   <compiler angle="radian" coordinate="local" meshdir="{a}/stls/fetch" texturedir="{a}/textures"/>
@@ -191,6 +225,12 @@ class FetchScene(MujocoFetchEnv):
         grip = self.grip_pos()
         aim_camera(self.model, self.data, VIEW_TO_CAMERA["wrist"], grip + WRIST_CAMERA_EYE_OFFSET,
                    grip + WRIST_CAMERA_TARGET_OFFSET, WRIST_CAMERA_FOVY)
+        self._shown_alpha = self.model.geom_rgba[:, 3].copy()
+        for p in spec.props:
+            if p.hidden:
+                self.set_visible(p.name, False)
+        # Events and tasks edit the model (colours, visibility, marker poses); each episode starts from here.
+        self._model_at_rest = (self.model.geom_rgba.copy(), self.model.body_pos.copy())
 
     # --- GoalEnv hooks -------------------------------------------------------------------------------
     def _sample_goal(self):
@@ -251,6 +291,42 @@ class FetchScene(MujocoFetchEnv):
 
     def forward(self) -> None:
         mujoco.mj_forward(self.model, self.data)
+
+    # --- scene objects, as events address them ---------------------------------------------------------
+    def restore_model(self) -> None:
+        """Undo the model edits of the last episode (visibility, colours, moved markers and props)."""
+        rgba, body_pos = self._model_at_rest
+        self.model.geom_rgba[:] = rgba
+        self.model.body_pos[:] = body_pos
+
+    def _check_object(self, name: str) -> None:
+        if name not in self.spec.object_names():
+            raise ValueError(f"No object {name!r} in this scene; its objects are {list(self.spec.object_names())}.")
+
+    def _is_block(self, name: str) -> bool:
+        return any(b.name == name for b in self.spec.blocks)
+
+    def set_visible(self, name: str, visible: bool) -> None:
+        """Show or hide every geom of an object; a hidden object keeps its place (and a block its contacts)."""
+        self._check_object(name)
+        geoms = np.flatnonzero(self.model.geom_bodyid == self.model.body(name).id)
+        self.model.geom_rgba[geoms, 3] = self._shown_alpha[geoms] if visible else 0.0
+
+    def object_xy(self, name: str) -> np.ndarray:
+        self._check_object(name)
+        if self._is_block(name):
+            return self.block_pos(name)[:2]
+        return self.model.body(name).pos[:2].copy()
+
+    def place_object(self, name: str, xy) -> None:
+        self._check_object(name)
+        if self._is_block(name):
+            self.data.joint(f"{name}:joint").qpos[:2] = xy
+        else:
+            self.model.body(name).pos[:2] = xy
+
+    def move_object(self, name: str, dxy) -> None:
+        self.place_object(name, self.object_xy(name) + np.asarray(dxy, dtype=np.float64))
 
 
 _LIVE_RENDERERS: weakref.WeakSet = weakref.WeakSet()

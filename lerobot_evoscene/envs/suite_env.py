@@ -6,6 +6,10 @@ Observation (a Dict, as LeRobot's ``preprocess_observation`` reads it):
 Action: float32 (4,) in [-1, 1]: end-effector displacement (x, y, z, scaled by 0.05 m per step) and the
 gripper command (> 0 opens, < 0 closes), gymnasium-robotics' Fetch action.
 
+Scheduled events (``events``, see ``lerobot_evoscene.envs.events``) hide, show or move objects, drop an
+occluder or drop views at given steps; the episode's schedule (the env's plus the task's own) is
+``env.episode_events``. With none, nothing differs from an env without the mechanism.
+
 Teacher data (depth, intrinsics, extrinsics per view) comes from :meth:`EvoSceneFetchEnv.teacher_frame`,
 rendered only when asked for. Privileged task state (object poses) is reachable through ``env.scene``
 and ``env.task_obj`` for the scripted experts; it is never part of the observation.
@@ -22,6 +26,7 @@ import numpy as np  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 
 from lerobot_evoscene.data.keys import STATE_DIM, VIEWS  # noqa: E402
+from lerobot_evoscene.envs.events import EpisodeEvents, Event, check_targets, needs_occluder, parse_events  # noqa: E402
 from lerobot_evoscene.envs.fetch_scene import FetchScene, MultiViewCamera  # noqa: E402
 from lerobot_evoscene.envs.tasks import make_task  # noqa: E402
 
@@ -40,6 +45,8 @@ class EvoSceneFetchEnv(gym.Env):
         view_dropout: float = 0.0,
         episode_length: int | None = None,
         render_mode: str = "rgb_array",
+        events: str | tuple[Event, ...] = "",
+        reobserve_steps: int | None = None,
     ):
         super().__init__()
         if not isinstance(resolution, int | np.integer) or isinstance(resolution, bool) or resolution <= 0:
@@ -50,7 +57,8 @@ class EvoSceneFetchEnv(gym.Env):
             raise ValueError(f"episode_length must be a positive number of steps or None, got {episode_length!r}.")
         if render_mode != "rgb_array":
             raise ValueError(f"Only render_mode='rgb_array' is supported, got {render_mode!r}.")
-        self.task_obj = make_task(task)
+        self.events = parse_events(events, field="events (--env.events)")
+        self.task_obj = make_task(task, reobserve_steps=reobserve_steps)
         self.task = task
         self.task_description = self.task_obj.instruction
         self.resolution = int(resolution)
@@ -58,8 +66,12 @@ class EvoSceneFetchEnv(gym.Env):
         self.view_dropout = float(view_dropout)
         self.render_mode = render_mode
         self._max_episode_steps = int(episode_length or self.task_obj.max_episode_steps)
+        spec = self.task_obj.scene_spec()
+        if needs_occluder(self.events):
+            spec = spec.with_occluder()
+        check_targets(self.events, spec.object_names(), task, field="events (--env.events)")
         self.scene = FetchScene(
-            self.task_obj.scene_spec(),
+            spec,
             block_gripper=self.task_obj.block_gripper,
             gripper_extra_height=self.task_obj.gripper_extra_height,
         )
@@ -75,12 +87,16 @@ class EvoSceneFetchEnv(gym.Env):
         self._steps = 0
         self._frames: dict[str, np.ndarray] = {}
         self._dropout_rng = np.random.default_rng(0)
+        self.episode_events = EpisodeEvents()
 
     # --- gym API ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.scene.reset()
+        self.scene.restore_model()
         self.task_obj.reset(self.scene, self.np_random, self.randomized)
+        self.episode_events = EpisodeEvents((*self.events, *self.task_obj.events()))
+        self.episode_events.fire(self.scene, 0)
         self.scene.forward()
         # Own stream for dropout, so enabling it never changes the episode layout drawn above.
         self._dropout_rng = np.random.default_rng(int(self.np_random.integers(2**63)))
@@ -92,6 +108,7 @@ class EvoSceneFetchEnv(gym.Env):
         self.scene.step(action)
         self._steps += 1
         self.task_obj.on_step(self.scene, self._steps)
+        self.episode_events.fire(self.scene, self._steps)
         self.scene.forward()
         success, terminated = self.task_obj.evaluate(self.scene)
         truncated = self._steps >= self._max_episode_steps
@@ -112,6 +129,8 @@ class EvoSceneFetchEnv(gym.Env):
     def _observe(self) -> dict:
         self._frames = {v: self.camera.rgb(self.scene.data, v) for v in VIEWS}
         pixels = dict(self._frames)
+        for v in self.episode_events.dropped_views:
+            pixels[v] = np.zeros_like(pixels[v])
         if self.view_dropout > 0.0:
             for v in VIEWS:
                 if self._dropout_rng.uniform() < self.view_dropout:

@@ -2,7 +2,8 @@
 
 A task instance carries the layout of the current episode (goal positions, cue colour). Nothing here is
 exposed to a policy: agent_pos is proprioception only, so every object and goal pose must be read
-from the images. Only numpy is imported at module level, so the task list is cheap to import.
+from the images. Only numpy (and the event schedule) is imported at module level, so the task list is cheap
+to import.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from lerobot_evoscene.envs.events import HIDE, OCCLUDE, OCCLUDER_HALF, SHOW, Event
 
 RED = (0.85, 0.12, 0.12, 1.0)
 BLUE = (0.12, 0.30, 0.90, 1.0)
@@ -64,6 +67,14 @@ class Task:
 
     def on_step(self, scene, step: int) -> None:
         """Called after every control step with the number of steps taken so far."""
+
+    def events(self) -> tuple[Event, ...]:
+        """The task's own scheduled events for the episode laid out by the last ``reset``."""
+        return ()
+
+    def episode_facts(self) -> dict:
+        """What the episode's layout hides from the policy (the cue, the timeline), for the recorder."""
+        return {}
 
     def evaluate(self, scene) -> tuple[bool, bool]:
         """Return (is_success, terminated)."""
@@ -225,14 +236,222 @@ class ReachTask(Task):
         return ok, ok
 
 
+# --- memory tasks -----------------------------------------------------------------------------------------
+# The policy's default re-observation period (steps executed per chunk call): cue and delay are whole periods.
+REOBSERVE_STEPS = 4
+
+
+@dataclass(frozen=True)
+class Periods:
+    """A phase's length in re-observation periods: fixed in the clean setting, drawn per episode in Rand."""
+
+    clean: int
+    randomized: tuple[int, ...]
+
+    def pick(self, rng: np.random.Generator, randomized: bool) -> int:
+        return int(rng.choice(self.randomized)) if randomized else self.clean
+
+
+class MemoryTask(Task):
+    """Cue, delay, decision (MIKASA-Robo's protocol, ``research/memory_and_vision.md`` A).
+
+    The cue is shown for ``cue_steps`` (whole re-observation periods, so at least one chunk call sees it),
+    then the task's events hide it. During ``delay_steps`` the expert sends no-op actions, so the arm holds
+    the pose every episode starts from and proprioception carries nothing; the decision step comes at least
+    two chunk calls after the cue is gone. Then the arm reaches ``target()``; success is geometric and
+    touching a wrong candidate ends the episode, so guessing is capped at chance.
+    """
+
+    block_gripper = True  # fingers held closed: the gripper action is a no-op too
+    cue_periods = Periods(2, (1, 2, 3))
+    delay_periods = Periods(2, (2, 3, 4))
+    reach_budget = 36  # steps the expert's reach needs at most, with margin
+    reach_height = TABLE_TOP_Z + 0.03
+    radius = 0.03
+
+    def __init__(self, reobserve_steps: int | None = None):
+        period = REOBSERVE_STEPS if reobserve_steps is None else reobserve_steps
+        if isinstance(period, bool) or not isinstance(period, int | np.integer) or period <= 0:
+            raise ValueError(f"reobserve_steps must be a positive int (steps per chunk call), got {period!r}.")
+        if min(self.delay_periods.randomized + (self.delay_periods.clean,)) < 2:
+            raise ValueError(f"{self.name}: the delay must last at least two re-observation periods.")
+        self.period = int(period)
+        longest = max(self.cue_periods.randomized + (self.cue_periods.clean,)) + max(
+            self.delay_periods.randomized + (self.delay_periods.clean,)
+        )
+        self.max_episode_steps = self.period * longest + self.reach_budget
+
+    def draw_timeline(self, rng: np.random.Generator, randomized: bool) -> None:
+        self.cue_steps = self.period * self.cue_periods.pick(rng, randomized)
+        self.delay_steps = self.period * self.delay_periods.pick(rng, randomized)
+        self.decision_step = self.cue_steps + self.delay_steps
+
+    def target(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def episode_facts(self) -> dict:
+        return {"cue_steps": self.cue_steps, "delay_steps": self.delay_steps, "decision_step": self.decision_step,
+                "reobserve_steps": self.period}  # fmt: skip
+
+    def near(self, scene, point) -> bool:
+        return bool(np.linalg.norm(scene.grip_pos() - np.asarray(point)) < self.radius)
+
+
+class RememberSideTask(MemoryTask):
+    """A lamp shows red or blue, then goes out; after the delay the arm touches the pad the colour named.
+
+    Red names the left pad (the robot's left, +y), blue the right one. The pads are fixed and alike, the
+    scene is the same in every episode but for the lamp: the task needs the colour and memory, not
+    localisation. Touching either pad ends the episode. Chance: 50 %.
+    """
+
+    name = "remember_side"
+    instruction = "remember the lamp: red means the left pad, blue the right pad; then touch that pad"
+    lamp_pos = CueGoalTask.lamp_pos
+    pad_xy = {"left": GRIP_START_XY + [0.04, 0.17], "right": GRIP_START_XY + [0.04, -0.17]}
+    side_of = {"red": "left", "blue": "right"}
+
+    def scene_spec(self):
+        from lerobot_evoscene.envs.fetch_scene import Lamp, Marker, SceneSpec
+
+        pads = tuple(Marker(f"pad_{side}", YELLOW, 0.045) for side in self.pad_xy)
+        return SceneSpec(markers=pads, lamps=(Lamp("cue", self.lamp_pos),))
+
+    def reset(self, scene, rng, randomized):
+        self.cue = "red" if rng.uniform() < 0.5 else "blue"
+        self.draw_timeline(rng, randomized)
+        for side, xy in self.pad_xy.items():
+            scene.set_marker_xy(f"pad_{side}", xy)
+        scene.set_rgba("cue", RED if self.cue == "red" else BLUE)
+
+    def events(self):
+        return (Event(self.cue_steps, HIDE, "cue"),)
+
+    def episode_facts(self):
+        return {**super().episode_facts(), "cue": self.cue, "side": self.side_of[self.cue]}
+
+    def pad_target(self, side: str) -> np.ndarray:
+        return np.array([*self.pad_xy[side], self.reach_height])
+
+    def target(self):
+        return self.pad_target(self.side_of[self.cue])
+
+    def evaluate(self, scene):
+        on = {side: self.near(scene, self.pad_target(side)) for side in self.pad_xy}
+        return on[self.side_of[self.cue]], any(on.values())
+
+
+class OccludedReachTask(MemoryTask):
+    """A marker lies in view during the cue; then a wide cover drops over it and the arm touches the cover
+    above the marker. The marker is still there, unseen: the cover shows only that it lies somewhere under
+    its 22 cm top (within 7 cm of the cover's centre).
+
+    Touching the cover anywhere ends the episode. Chance: a policy that touches one fixed point succeeds
+    when the marker lies within 3 cm of it, at most pi * 0.03**2 / 0.14**2, about 14 %.
+    """
+
+    name = "occluded_reach"
+    instruction = "remember where the green marker is, then touch the cover right above it"
+    cover_offset = np.array([0.02, 0.0])  # cover centre from the gripper's start, clean setting
+    cover_jitter = Ranges(0.0, 0.03)
+    marker_range = 0.07  # the marker's offset from the cover centre, per axis, in both settings
+    touch_height = TABLE_TOP_Z + 2 * OCCLUDER_HALF[2] + 0.02  # fingers just above the cover's top
+
+    def scene_spec(self):
+        from lerobot_evoscene.envs.fetch_scene import Marker, SceneSpec
+
+        return SceneSpec(markers=(Marker("goal", GREEN, 0.025),)).with_occluder()
+
+    def reset(self, scene, rng, randomized):
+        self.draw_timeline(rng, randomized)
+        jitter = self.cover_jitter.pick(randomized)
+        self.cover_xy = GRIP_START_XY + self.cover_offset + rng.uniform(-jitter, jitter, size=2)
+        self.goal_xy = self.cover_xy + rng.uniform(-self.marker_range, self.marker_range, size=2)
+        scene.set_marker_xy("goal", self.goal_xy)
+
+    def events(self):
+        return (Event(self.cue_steps, OCCLUDE, "goal", tuple(float(x) for x in self.cover_xy - self.goal_xy)),)
+
+    def episode_facts(self):
+        return {**super().episode_facts(), "goal_xy": [float(x) for x in self.goal_xy]}
+
+    def target(self):
+        return np.array([*self.goal_xy, self.touch_height])
+
+    def evaluate(self, scene):
+        grip = scene.grip_pos()
+        ok = self.near(scene, self.target())
+        on_cover = bool(np.all(np.abs(grip[:2] - self.cover_xy) < OCCLUDER_HALF[0]) and grip[2] < self.touch_height)
+        return ok, ok or on_cover
+
+
+class RememberColorTask(MemoryTask):
+    """A cue cube shows red, green or blue, then vanishes; after the delay three cubes of those colours
+    appear at shuffled places and the arm touches the one of the cue's colour. Touching any cube ends the
+    episode. Chance: 1/3, about 33 %.
+    """
+
+    name = "remember_color"
+    instruction = "remember the colour of the cube, then touch the cube of that colour"
+    colors = {"red": RED, "green": GREEN, "blue": BLUE}
+    cue_xy = (1.50, 0.75)
+    slots = tuple(GRIP_START_XY + [0.06, dy] for dy in (-0.15, 0.0, 0.15))
+    slot_jitter = Ranges(0.0, 0.02)
+    cube_half = 0.025
+    touch_height = TABLE_TOP_Z + 2 * 0.025 + 0.02  # fingers just above a cube's top
+
+    def scene_spec(self):
+        from lerobot_evoscene.envs.fetch_scene import Prop, SceneSpec
+
+        h, z = (self.cube_half,) * 3, TABLE_TOP_Z + self.cube_half
+        cue = Prop("cue", GREY, h, (*self.cue_xy, z))
+        cubes = tuple(Prop(f"cube_{c}", rgba, h, (*self.slots[i], z), hidden=True)
+                      for i, (c, rgba) in enumerate(self.colors.items()))  # fmt: skip
+        return SceneSpec(props=(cue, *cubes))
+
+    def reset(self, scene, rng, randomized):
+        names = list(self.colors)
+        self.cue = names[int(rng.integers(len(names)))]
+        self.draw_timeline(rng, randomized)
+        jitter = self.slot_jitter.pick(randomized)
+        order = rng.permutation(len(names))
+        self.cube_xy = {names[j]: self.slots[i] + rng.uniform(-jitter, jitter, size=2) for i, j in enumerate(order)}
+        for c, xy in self.cube_xy.items():
+            scene.place_object(f"cube_{c}", xy)
+        scene.set_rgba("cue", self.colors[self.cue])
+
+    def events(self):
+        return (Event(self.cue_steps, HIDE, "cue"), *(Event(self.decision_step, SHOW, f"cube_{c}") for c in self.colors))
+
+    def episode_facts(self):
+        return {**super().episode_facts(), "cue": self.cue,
+                "cube_xy": {c: [float(x) for x in xy] for c, xy in self.cube_xy.items()}}  # fmt: skip
+
+    def cube_target(self, color: str) -> np.ndarray:
+        return np.array([*self.cube_xy[color], self.touch_height])
+
+    def target(self):
+        return self.cube_target(self.cue)
+
+    def evaluate(self, scene):
+        on = {c: self.near(scene, self.cube_target(c)) for c in self.colors}
+        return on[self.cue], any(on.values())
+
+
 TASKS: dict[str, type[Task]] = {
-    t.name: t for t in (PickPlaceTask, PushTask, StackTask, CueGoalTask, ReachTask)
-}
+    t.name: t
+    for t in (
+        PickPlaceTask, PushTask, StackTask, CueGoalTask, ReachTask, RememberSideTask, OccludedReachTask,
+        RememberColorTask,
+    )
+}  # fmt: skip
 TASK_NAMES: tuple[str, ...] = tuple(TASKS)
 
 
-def make_task(name: str) -> Task:
+def make_task(name: str, reobserve_steps: int | None = None) -> Task:
+    """A task by name; ``reobserve_steps`` sets the memory tasks' period (other tasks have no timeline)."""
     try:
-        return TASKS[name]()
+        cls = TASKS[name]
     except KeyError:
         raise ValueError(f"Unknown EvoScene task {name!r}; valid tasks are {list(TASK_NAMES)}.") from None
+    return cls(reobserve_steps) if issubclass(cls, MemoryTask) else cls()
