@@ -1,0 +1,165 @@
+"""Memory tasks: the cue is seen during the cue and gone after, the delay leaks nothing through proprioception,
+the decision comes two chunk calls after the cue, and touching a wrong candidate ends the episode."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from lerobot_evoscene.envs.events import OCCLUDER_RGBA  # noqa: E402
+from lerobot_evoscene.envs.experts import action, run_expert_episode, toward  # noqa: E402
+from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv  # noqa: E402
+from lerobot_evoscene.envs.tasks import BLUE, GREEN, RED, REOBSERVE_STEPS, MemoryTask  # noqa: E402
+
+MEMORY_TASKS = ("remember_side", "occluded_reach", "remember_color")
+RES = 96
+
+
+def project(env, view: str, point) -> tuple[int, int]:
+    k = env.camera.intrinsics(view).astype(np.float64)
+    t_wc = env.camera.extrinsics(env.scene.data, view).astype(np.float64)
+    p = np.linalg.inv(t_wc) @ np.append(point, 1.0)
+    uv = k @ p[:3]
+    u, v = uv[:2] / uv[2]
+    assert 0 <= u < env.resolution and 0 <= v < env.resolution
+    return int(round(v)), int(round(u))
+
+
+def pixel(obs, rc, view="external") -> np.ndarray:
+    return obs["pixels"][view][rc].astype(int)
+
+
+def looks_like(px, rgba, tol=70) -> bool:
+    """Shading changes brightness, not hue: compare the colour's direction, loosely."""
+    c = np.asarray(rgba[:3]) * 255
+    return bool(np.abs(px / max(px.max(), 1) - c / c.max()).max() * 255 < tol)
+
+
+def hold(env, steps):
+    obs = None
+    for _ in range(steps):
+        obs, *_ = env.step(np.zeros(4, dtype=np.float32))
+    return obs
+
+
+def test_remember_side_lamp_shows_the_cue_then_goes_out():
+    env = EvoSceneFetchEnv("remember_side", resolution=RES)
+    obs, _ = env.reset(seed=0)
+    task = env.task_obj
+    rc = project(env, "external", task.lamp_pos)
+    colour = RED if task.cue == "red" else BLUE
+    for t in range(task.decision_step + 1):
+        lit = looks_like(pixel(obs, rc), colour) and pixel(obs, rc).max() > 60
+        assert lit == (t < task.cue_steps), f"step {t}: lamp pixel {pixel(obs, rc)}, cue ends at {task.cue_steps}"
+        obs = hold(env, 1)
+    env.close()
+
+
+def test_occluded_reach_marker_in_view_then_under_the_cover():
+    env = EvoSceneFetchEnv("occluded_reach", resolution=RES)
+    obs, _ = env.reset(seed=1)
+    task = env.task_obj
+    rc = project(env, "head", [*task.goal_xy, 0.4])
+    for t in range(task.decision_step + 1):
+        px = pixel(obs, rc, "head")
+        if t < task.cue_steps:
+            assert looks_like(px, GREEN), f"step {t}: marker pixel {px}"
+        else:
+            assert looks_like(px, OCCLUDER_RGBA), f"step {t}: the cover should hide the marker, pixel {px}"
+            assert env.scene.model.geom("goal").rgba[3] == 1.0  # still there
+        obs = hold(env, 1)
+    env.close()
+
+
+def test_remember_color_cue_vanishes_and_candidates_appear_at_the_decision():
+    env = EvoSceneFetchEnv("remember_color", resolution=RES)
+    obs, _ = env.reset(seed=2)
+    task = env.task_obj
+    z = 0.4 + 2 * task.cube_half  # top faces
+    cue_rc = project(env, "external", [*task.cue_xy, z])
+    cubes = {c: project(env, "external", [*xy, z]) for c, xy in task.cube_xy.items()}
+    for t in range(task.decision_step + 1):
+        assert looks_like(pixel(obs, cue_rc), task.colors[task.cue]) == (t < task.cue_steps), t
+        for c, rc in cubes.items():
+            assert looks_like(pixel(obs, rc), task.colors[c]) == (t >= task.decision_step), (t, c)
+        obs = hold(env, 1)
+    env.close()
+
+
+@pytest.mark.parametrize("task", MEMORY_TASKS)
+def test_no_state_leak_until_the_decision(task):
+    """The expert's state and actions are the same for two different cues, step by step, up to the decision."""
+    env = EvoSceneFetchEnv(task, resolution=16)
+    runs = {}
+    for seed in range(20):
+        states, actions = [], []
+        ok, _ = run_expert_episode(env, seed, lambda obs, a, info: (states.append(obs["agent_pos"]), actions.append(a)))
+        facts = env.task_obj.episode_facts()
+        key = str(facts.get("cue", facts.get("goal_xy")))
+        assert ok
+        runs.setdefault(key, (np.array(states), np.array(actions), facts["decision_step"]))
+        if len(runs) == 2:
+            break
+    env.close()
+    (s1, a1, d1), (s2, a2, d2) = runs.values()
+    assert d1 == d2  # clean setting: one timeline
+    np.testing.assert_array_equal(s1[: d1 + 1], s2[: d1 + 1])
+    assert not a1[:d1].any() and not a2[:d1].any()  # no-op actions through cue and delay
+    assert not np.array_equal(a1[d1], a2[d1])  # the decision differs
+
+
+@pytest.mark.parametrize("task", MEMORY_TASKS)
+def test_timeline_in_whole_periods_and_decision_two_calls_after_the_cue(task):
+    for randomized in (False, True):
+        env = EvoSceneFetchEnv(task, resolution=16, randomized=randomized)
+        timelines = set()
+        for seed in range(12):
+            env.reset(seed=seed)
+            t = env.task_obj
+            assert t.cue_steps % REOBSERVE_STEPS == 0 and t.cue_steps >= REOBSERVE_STEPS
+            assert t.delay_steps % REOBSERVE_STEPS == 0 and t.delay_steps >= 2 * REOBSERVE_STEPS
+            assert t.decision_step + t.reach_budget <= env._max_episode_steps
+            timelines.add((t.cue_steps, t.delay_steps))
+        assert (len(timelines) > 2) == randomized, timelines  # Rand draws cue length and delay per episode
+        env.close()
+
+
+def test_reobserve_steps_scales_the_timeline():
+    env = EvoSceneFetchEnv("remember_side", resolution=16, reobserve_steps=8)
+    env.reset(seed=0)
+    t = env.task_obj
+    assert (t.cue_steps, t.delay_steps) == (16, 16) and env._max_episode_steps == 8 * 7 + t.reach_budget
+    env.close()
+    with pytest.raises(ValueError, match="reobserve_steps must be a positive int"):
+        EvoSceneFetchEnv("remember_side", reobserve_steps=0)
+    assert issubclass(type(t), MemoryTask)
+
+
+def wrong_target(t) -> np.ndarray:
+    if t.name == "remember_side":
+        return t.pad_target("left" if t.side_of[t.cue] == "right" else "right")
+    if t.name == "remember_color":
+        return t.cube_target(next(c for c in t.colors if c != t.cue))
+    # occluded_reach: a point on the cover at least 9 cm from the marker along each axis
+    away = t.cover_xy + 0.09 * np.where(t.goal_xy > t.cover_xy, -1.0, 1.0)
+    return np.array([*away, t.touch_height])
+
+
+@pytest.mark.parametrize("task", MEMORY_TASKS)
+def test_touching_a_wrong_candidate_ends_the_episode_as_failure(task):
+    env = EvoSceneFetchEnv(task, resolution=16)
+    env.reset(seed=0)
+    wrong = wrong_target(env.task_obj)
+    for t in range(env._max_episode_steps):
+        # The expert's own motion, aimed at a wrong candidate.
+        move = toward(env.scene.grip_pos(), wrong, gain=3.0, max_speed=0.5) if t >= env.task_obj.decision_step else 0
+        obs, reward, terminated, truncated, info = env.step(action(np.zeros(3) + move, 0.0))
+        if terminated or truncated:
+            break
+    assert terminated and not info["is_success"]
+    assert np.linalg.norm(env.scene.grip_pos() - wrong) < 0.03
+    env.close()
