@@ -150,6 +150,42 @@ def test_cli_rejects_existing_root_and_unknown_task(suite_ds):
     assert r.returncode == 2 and "invalid choice: 'lift'" in r.stderr and "pick_place" in r.stderr
 
 
+def test_event_schedule_round_trips_per_episode(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_evoscene.data.episode_events import EVENTS_DIR, read_episode_events, read_episode_record
+    from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
+
+    root = tmp_path / "rs"
+    extra = "drop_view:wrist@30;move:pad_left:0.0,0.01@2"
+    report = record_suite_report(root, "local/rs", "remember_side", episodes=2, seed=3, randomized=True,
+                                 resolution=32, teacher=False, events=extra)  # fmt: skip
+    env = EvoSceneFetchEnv("remember_side", resolution=32, randomized=True, events=extra)
+    for i, seed in enumerate(report.seeds):
+        env.reset(seed=seed)  # replays the recorded episode's layout
+        record = read_episode_record(root, i)
+        assert record["events"] == env.episode_events.events == read_episode_events(root, i)
+        assert {str(e) for e in record["events"]} >= set(extra.split(";")) | {f"hide:cue@{env.task_obj.cue_steps}"}
+        assert record["facts"] == env.task_obj.episode_facts() and record["facts"]["cue"] in ("red", "blue")
+    env.close()
+    assert LeRobotDataset("local/rs", root=root, video_backend=video_backend()).num_episodes == 2
+    assert sorted(p.name for p in (root / EVENTS_DIR).iterdir()) == ["episode_000000.json", "episode_000001.json"]
+
+
+def test_no_events_no_schedule_files(suite_ds):
+    from lerobot_evoscene.data.episode_events import EVENTS_DIR, read_episode_record
+
+    root, _ = suite_ds
+    assert not (root / EVENTS_DIR).exists()  # a task without events records exactly what it did before
+    assert read_episode_record(root, 0) == {"episode_index": 0, "events": (), "facts": {}}
+
+
+def test_bad_event_schedule_is_refused_before_recording(tmp_path):
+    with pytest.raises(ValueError, match=r"--events: cannot read 'hide:goal'.*KIND\[:TARGET"):
+        record_suite(tmp_path / "e", "local/e", "reach", episodes=1, events="hide:goal")
+    assert not (tmp_path / "e").exists()
+
+
 def test_metaworld_features_match_lerobot_metaworld_env():
     from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig
     from lerobot.envs.utils import env_to_policy_features

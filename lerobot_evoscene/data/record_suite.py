@@ -1,13 +1,16 @@
 """Record scripted-expert demonstrations of an EvoScene Fetch task into a local LeRobotDataset v3.
 
     python -m lerobot_evoscene.data.record_suite --root DIR --repo-id local/pick_place \
-        --task pick_place --episodes 50 --seed 0 [--randomized] [--overwrite] [--resolution 96]
+        --task pick_place --episodes 50 --seed 0 [--randomized] [--overwrite] [--resolution 96] \
+        [--events 'occlude:goal@8'] [--reobserve-steps 4]
 
 Keys (see ``lerobot_evoscene.data.keys``): ``observation.images.{head,wrist,external}`` (video),
 ``observation.state`` float32 (10,), ``action`` float32 (4,). Teacher data
 ``teacher.{depth,intrinsics,extrinsics}.<view>`` goes to ``<root>/teacher_data/`` beside the dataset
 (see ``lerobot_evoscene.data.teacher_data``). Read videos back with LeRobot's default decoder
 (``lerobot_evoscene.data.video.video_backend()``: torchcodec where FFmpeg loads, else pyav).
+Each episode's event schedule (``--events`` plus the task's own) and hidden facts go to
+``<root>/meta/evoscene_events/`` (see ``lerobot_evoscene.data.episode_events``).
 """
 
 from __future__ import annotations
@@ -34,8 +37,10 @@ from lerobot_evoscene.data.keys import (  # noqa: E402
     image_key,
     intrinsics_key,
 )
+from lerobot_evoscene.data.episode_events import write_episode_events  # noqa: E402
 from lerobot_evoscene.data.recording import RecordReport, create_dataset, prepare_root, record_episodes  # noqa: E402
 from lerobot_evoscene.data.teacher_data import write_episode  # noqa: E402
+from lerobot_evoscene.envs.events import parse_events  # noqa: E402
 from lerobot_evoscene.envs.tasks import TASK_NAMES, make_task  # noqa: E402
 
 FPS = 25  # EvoSceneFetchEnv.metadata["render_fps"]
@@ -82,6 +87,8 @@ def record_suite_report(
     overwrite: bool = False,
     teacher: bool = True,
     episode_length: int | None = None,
+    events: str = "",
+    reobserve_steps: int | None = None,
 ) -> RecordReport:
     from lerobot_evoscene.envs.experts import run_expert_episode
     from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
@@ -89,8 +96,12 @@ def record_suite_report(
     make_task(task)  # validates the name before anything touches the disk
     if isinstance(resolution, bool) or not isinstance(resolution, int) or resolution <= 0:
         raise ValueError(f"--resolution must be a positive int (pixels per side, e.g. 96), got {resolution!r}.")
+    parse_events(events, field="--events")
     root = prepare_root(root, overwrite)
-    env = EvoSceneFetchEnv(task, resolution=resolution, randomized=randomized, episode_length=episode_length)
+    env = EvoSceneFetchEnv(
+        task, resolution=resolution, randomized=randomized, episode_length=episode_length, events=events,
+        reobserve_steps=reobserve_steps,
+    )  # fmt: skip
     try:
         dataset = create_dataset(root, repo_id, FPS, suite_features(resolution), ROBOT_TYPE)
         pending: list[dict] = []
@@ -107,6 +118,7 @@ def record_suite_report(
             return ok
 
         def on_saved(episode_index: int, first_index: int, n: int) -> None:
+            write_episode_events(root, episode_index, env.episode_events.events, env.task_obj.episode_facts())
             if teacher:
                 write_episode(root, episode_index, first_index, pending)
 
@@ -132,10 +144,13 @@ def record_suite(
     overwrite: bool = False,
     teacher: bool = True,
     episode_length: int | None = None,
+    events: str = "",
+    reobserve_steps: int | None = None,
 ) -> Path:
     """Record ``episodes`` successful expert episodes of ``task``; returns the dataset root."""
     report = record_suite_report(
-        root, repo_id, task, episodes, seed, randomized, resolution, overwrite, teacher, episode_length
+        root, repo_id, task, episodes, seed, randomized, resolution, overwrite, teacher, episode_length, events,
+        reobserve_steps,
     )
     logger.info(report.summary())
     return report.root
@@ -153,12 +168,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--resolution", type=int, default=96)
     p.add_argument("--no-teacher", action="store_true", help="skip depth and camera geometry")
     p.add_argument("--episode-length", type=int, default=None)
+    p.add_argument("--events", default="", help="scheduled scene events, e.g. 'occlude:goal@8;drop_views@20'")
+    p.add_argument("--reobserve-steps", type=int, default=None, help="memory tasks: steps per policy call (4)")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         report = record_suite_report(
             a.root, a.repo_id, a.task, a.episodes, a.seed, a.randomized, a.resolution, a.overwrite,
-            not a.no_teacher, a.episode_length,
+            not a.no_teacher, a.episode_length, a.events, a.reobserve_steps,
         )  # fmt: skip
     except (FileExistsError, ValueError) as e:
         p.error(str(e))
