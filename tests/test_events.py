@@ -149,7 +149,8 @@ def test_bad_schedules_name_the_field_and_the_syntax(bad, why):
 
 
 def test_unknown_object_is_refused_when_the_env_is_built_with_the_objects():
-    with pytest.raises(ValueError, match=r"--env.events.*'hide:block_red@3' names no object of task 'reach'.*\['goal'\]"):
+    msg = r"--env.events.*'hide:block_red@3' names no object of task 'reach'.*\['goal'\]"
+    with pytest.raises(ValueError, match=msg):
         EvoSceneFetchEnv("reach", resolution=16, events="hide:block_red@3")
     with pytest.raises(ValueError, match="--env.reobserve_steps must be a positive int"):
         EvoSceneFetchEnvConfig(task="remember_side", reobserve_steps=0)
@@ -176,3 +177,23 @@ def test_env_config_keys_build_the_env_like_lerobot_eval():
         assert (obs["pixels"]["wrist"].max() == 0) == (t >= 2)
         obs, *_ = vec.step(np.zeros((1, 4), dtype=np.float32))
     vec.close()
+
+
+@pytest.mark.slow
+def test_lerobot_eval_runs_a_memory_task_with_scheduled_events(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "eval"
+    cmd = [
+        str(Path(sys.executable).parent / "lerobot-eval"), "--env.type=evoscene_fetch", "--env.task=remember_side",
+        "--env.events=drop_view:wrist@2;move:pad_left:0.0,0.02@3", "--env.reobserve_steps=4",
+        "--env.episode_length=8", "--env.resolution=32", "--eval.n_episodes=1", "--eval.batch_size=1",
+        "--policy.type=act", "--policy.device=cpu", "--policy.pretrained_backbone_weights=null",
+        "--policy.push_to_hub=false", f"--output_dir={out}",
+    ]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "HF_HUB_OFFLINE": "1"}, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert json.loads((out / "eval_info.json").read_text())["overall"]["n_episodes"] == 1

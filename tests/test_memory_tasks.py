@@ -13,7 +13,7 @@ import pytest  # noqa: E402
 from lerobot_evoscene.envs.events import OCCLUDER_RGBA  # noqa: E402
 from lerobot_evoscene.envs.experts import action, run_expert_episode, toward  # noqa: E402
 from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv  # noqa: E402
-from lerobot_evoscene.envs.tasks import BLUE, GREEN, RED, REOBSERVE_STEPS, MemoryTask  # noqa: E402
+from lerobot_evoscene.envs.tasks import BLUE, GREEN, RED, REOBSERVE_STEPS, TABLE_TOP_Z, MemoryTask  # noqa: E402
 
 MEMORY_TASKS = ("remember_side", "occluded_reach", "remember_color")
 RES = 96
@@ -63,7 +63,7 @@ def test_occluded_reach_marker_in_view_then_under_the_cover():
     env = EvoSceneFetchEnv("occluded_reach", resolution=RES)
     obs, _ = env.reset(seed=1)
     task = env.task_obj
-    rc = project(env, "head", [*task.goal_xy, 0.4])
+    rc = project(env, "head", [*task.goal_xy, TABLE_TOP_Z])
     for t in range(task.decision_step + 1):
         px = pixel(obs, rc, "head")
         if t < task.cue_steps:
@@ -79,7 +79,7 @@ def test_remember_color_cue_vanishes_and_candidates_appear_at_the_decision():
     env = EvoSceneFetchEnv("remember_color", resolution=RES)
     obs, _ = env.reset(seed=2)
     task = env.task_obj
-    z = 0.4 + 2 * task.cube_half  # top faces
+    z = TABLE_TOP_Z + 2 * task.cube_half  # top faces
     cue_rc = project(env, "external", [*task.cue_xy, z])
     cubes = {c: project(env, "external", [*xy, z]) for c, xy in task.cube_xy.items()}
     for t in range(task.decision_step + 1):

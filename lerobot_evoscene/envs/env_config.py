@@ -85,8 +85,9 @@ class EvoSceneFetchEnvConfig(EnvConfig):
             parse_events(self.events, field="--env.events")  # object names are checked when an env is built
         else:
             raise ValueError(f"--env.events is one string of ';'-separated events, got {self.events!r}.")
-        if isinstance(self.reobserve_steps, bool) or not isinstance(self.reobserve_steps, int) or self.reobserve_steps <= 0:
-            raise ValueError(f"--env.reobserve_steps must be a positive int (steps per chunk call), got {self.reobserve_steps!r}.")
+        period = self.reobserve_steps
+        if isinstance(period, bool) or not isinstance(period, int) or period <= 0:
+            raise ValueError(f"--env.reobserve_steps must be a positive int (steps per chunk call), got {period!r}.")
         for v in VIEWS:
             self.features[env_pixels_key(v)] = PolicyFeature(
                 type=FeatureType.VISUAL, shape=(self.resolution, self.resolution, 3)

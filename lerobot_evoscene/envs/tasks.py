@@ -266,8 +266,8 @@ class MemoryTask(Task):
     cue_periods = Periods(2, (1, 2, 3))
     delay_periods = Periods(2, (2, 3, 4))
     reach_budget = 36  # steps the expert's reach needs at most, with margin
-    reach_height = TABLE_TOP_Z + 0.03
-    radius = 0.03
+    reach_height = ReachTask.reach_height
+    radius = ReachTask.radius
 
     def __init__(self, reobserve_steps: int | None = None):
         period = REOBSERVE_STEPS if reobserve_steps is None else reobserve_steps
@@ -398,7 +398,7 @@ class RememberColorTask(MemoryTask):
     slots = tuple(GRIP_START_XY + [0.06, dy] for dy in (-0.15, 0.0, 0.15))
     slot_jitter = Ranges(0.0, 0.02)
     cube_half = 0.025
-    touch_height = TABLE_TOP_Z + 2 * 0.025 + 0.02  # fingers just above a cube's top
+    touch_height = TABLE_TOP_Z + 2 * cube_half + 0.02  # fingers just above a cube's top
 
     def scene_spec(self):
         from lerobot_evoscene.envs.fetch_scene import Prop, SceneSpec
@@ -421,7 +421,8 @@ class RememberColorTask(MemoryTask):
         scene.set_rgba("cue", self.colors[self.cue])
 
     def events(self):
-        return (Event(self.cue_steps, HIDE, "cue"), *(Event(self.decision_step, SHOW, f"cube_{c}") for c in self.colors))
+        shown = tuple(Event(self.decision_step, SHOW, f"cube_{c}") for c in self.colors)
+        return (Event(self.cue_steps, HIDE, "cue"), *shown)
 
     def episode_facts(self):
         return {**super().episode_facts(), "cue": self.cue,
