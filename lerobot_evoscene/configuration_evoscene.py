@@ -53,6 +53,10 @@ class EvoSceneConfig(PreTrainedConfig):
     key_frame_offsets: list[int] = field(default_factory=list)
 
     # --- scene prefix -------------------------------------------------------------------------------
+    # False removes the scene state altogether (no obs slots, prior slots or scene tokens): the prefix is
+    # [images, language] and the policy is a plain pi0.5-style VLA on the same backbone, the paper's
+    # LingBot-VLA baseline row. Needs scene_tokens=false, both prior modes "cold" and no loss hooks.
+    scene_prefix: bool = True
     n_obs_slots: int = 4  # N_obs per view
     n_prior_slots: int = 8  # N_prior
     # Co-denoise K x N_prior scene tokens with the actions (EvoScene). False drops them from the expert's
@@ -179,6 +183,16 @@ class EvoSceneConfig(PreTrainedConfig):
                 f"`n_action_steps` ({self.n_action_steps}) is larger than `chunk_size` ({self.chunk_size}): a chunk "
                 "cannot execute more actions than it predicts. Lower n_action_steps or raise chunk_size."
             )
+        if not self.scene_prefix:
+            wrong = [f"{k}={v!r}" for k, v in (("scene_tokens", self.scene_tokens), ("prior_mode", self.prior_mode),
+                                                ("train_prior_mode", self.train_prior_mode),
+                                                ("loss_hooks", self.loss_hooks))
+                     if v not in (False, "cold", [])]
+            if wrong:
+                raise EvoSceneConfigError(
+                    f"`scene_prefix`=false removes the scene slots, but {', '.join(wrong)} needs them; set "
+                    "scene_tokens=false, prior_mode=\"cold\", train_prior_mode=\"cold\" and loss_hooks=[] with it."
+                )
         if not self.scene_tokens and self.prior_mode == "recurrent":
             raise EvoSceneConfigError(
                 "`scene_tokens`=false leaves nothing to write back as a prior; set prior_mode=\"cold\" with it."

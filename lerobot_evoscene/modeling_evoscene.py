@@ -179,7 +179,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         ticket = self._scene_state.begin(inp.batch_size, executed_steps, prev_chunk_left_over)
         recurrent = self.config.prior_mode == "recurrent"
         prior = ticket.prior if recurrent and ticket.prior is not None else \
-            self.model.scene_prefix.first_chunk_prior(inp.batch_size)
+            self.model.first_chunk_prior(inp.batch_size)
         actions, scene = self._sample(inp, prior, noise, action_guidance=guidance)
         self._scene_state.commit(ticket, scene if recurrent else None, actions)
         return actions
@@ -197,7 +197,7 @@ class EvoScenePolicy(PreTrainedPolicy):
     # --- training ----------------------------------------------------------------------------------
     def _training_prior(self, inp: ModelInputs, batch: dict | None = None) -> Tensor:
         b = inp.batch_size
-        cold = self.model.scene_prefix.first_chunk_prior(b)
+        cold = self.model.first_chunk_prior(b)
         if self.config.train_prior_mode != "warm" or inp.prev_images is None:
             return cold
         # Warm prior: run the deployed path (no grad) on frame t-P; the first chunk of an episode stays cold.
@@ -239,6 +239,8 @@ class EvoScenePolicy(PreTrainedPolicy):
             # Without a Scene Predictor hook the target is the current scene at every key frame.
             scene_future = s_p[:, None].expand(-1, self.model.num_scene_frames, -1, -1)
         z0 = standardize(scene_future.float()).detach()  # stop-gradient through the scene target
+        if not self.model.num_scene_frames:  # no scene tokens (and maybe no prior slots): an empty scene block
+            z0 = z_noise.new_zeros(z_noise.shape)
 
         tau = time_from_uniform(u, cfg.time_sampling)
         actions = inp.actions.float()

@@ -69,3 +69,40 @@ def test_scene_sensitivity_tool_reports_policy_blind_and_expert_spread(checkpoin
     assert res["scenes"] == 4 and res["expert_spread"] > 0.05  # Rand markers lie in every direction
     for k in ("policy_spread", "policy_cosine", "blind_spread", "blind_cosine"):
         assert -1.0 <= res[k] <= 10.0, (k, res[k])
+
+
+PAPER = ROOT / "policy_configs" / "evoscene_paper.json"
+# The paper preset's recipe (hooks, weights, warm prior, horizon) at tiny sizes: only sizes and devices change.
+PAPER_AT_TINY_SIZES = [
+    "--policy.pretrained_backbone_path=null", "--policy.device=cpu", "--policy.dtype=float32",
+    "--policy.image_size=56", "--policy.vlm_hidden_size=64", "--policy.vlm_num_layers=2",
+    "--policy.vlm_num_heads=4", "--policy.vlm_num_kv_heads=2", "--policy.vlm_intermediate_size=128",
+    "--policy.vision_depth=1", "--policy.vision_hidden_size=32", "--policy.vision_num_heads=2",
+    "--policy.vision_intermediate_size=64", "--policy.expert_width=32", "--policy.expert_intermediate_size=0",
+    "--policy.aux_width=0", "--policy.chunk_size=8", "--policy.n_action_steps=8",
+    "--policy.num_inference_steps=2", "--policy.tokenizer_max_length=32", "--num_workers=0",
+]
+
+
+def test_paper_recipe_trains_every_loss_through_lerobot_train(dataset, tmp_path):
+    import draccus
+    from lerobot.configs.train import TrainPipelineConfig
+
+    from lerobot_evoscene.data.precompute_teachers import precompute_teachers
+
+    cfg = draccus.parse(TrainPipelineConfig, config_path=str(PAPER),
+                        args=["--dataset.repo_id=local/pick_place", f"--dataset.root={dataset}", *PAPER_AT_TINY_SIZES])
+    p = cfg.policy
+    assert p.loss_hooks == ["rep", "pred", "geo"] and p.train_prior_mode == "warm"
+    precompute_teachers(dataset, "local/pick_place", teacher=p.teacher, image_size=p.image_size,
+                        template_bank_size=p.template_bank_size, scene_decoder_tokens=p.scene_decoder_tokens,
+                        output=tmp_path / "teacher.safetensors")
+    out = tmp_path / "run"
+    log = run([BIN / "lerobot-train", f"--config_path={PAPER}", "--dataset.repo_id=local/pick_place",
+               f"--dataset.root={dataset}", f"--output_dir={out}", "--steps=4", "--batch_size=2", "--save_freq=4",
+               "--log_freq=1", f"--policy.teacher_cache={tmp_path / 'teacher.safetensors'}", *PAPER_AT_TINY_SIZES])
+    text = log.stdout + log.stderr
+    step_lines = [line for line in text.splitlines() if " step:" in line]
+    assert len(step_lines) >= 4, text[-3000:]
+    for term in ("act_fm:", "scene_fm:", "rep:", "pred:", "geo:"):
+        assert all(term in line for line in step_lines), (term, step_lines[-1])

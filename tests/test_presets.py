@@ -67,3 +67,49 @@ def test_paper_preset_matches_appendix_a_and_builds_at_full_size():
 def test_bad_config_values_name_the_field(field, value, needle):
     with pytest.raises(EvoSceneConfigError, match=needle):
         tiny_config(**{field: value})
+
+
+# Appendix A (Table "Hyperparameters introduced by EvoScene-VLA") and Alg. 1, field by field. D = 2048 and
+# V = 3 come from the backbone weights and the dataset, not from the preset.
+APPENDIX_A = {
+    "backbone": "qwen2_5_vl",
+    "pretrained_backbone_path": "Qwen/Qwen2.5-VL-3B-Instruct",
+    "dtype": "bfloat16",  # bf16 storage; the action expert runs in fp32 whatever this says
+    "image_size": 224,
+    "n_obs_slots": 8,
+    "n_prior_slots": 16,
+    "num_key_frames": 3,
+    "chunk_size": 50,
+    "n_action_steps": 50,  # re-observation period: one chunk (50 steps)
+    "num_inference_steps": 10,
+    "lambda_geo": 0.04,
+    "lambda_rep": 0.10,
+    "lambda_pred": 0.10,
+    "lambda_scene_fm": 0.01,
+    "optimizer_lr": 1e-4,
+    "time_sampling": "uniform",
+    "loss_hooks": ["rep", "pred", "geo"],  # Eq. total loss: L_geo, L_rep, L_pred all trained
+    "train_prior_mode": "warm",  # Alg. 1's carried prior s̄_t (learned embedding only at an episode's first chunk)
+    "pred_layer_norm": True,  # DESIGN.md: LN form of L_pred (Alg. 1 writes a raw L1; see README)
+}
+
+
+def test_paper_preset_is_the_papers_recipe_through_lerobots_parser():
+    path = PRESETS[0].parent / "evoscene_paper.json"
+    cfg = draccus.parse(TrainPipelineConfig, config_path=str(path), args=["--dataset.repo_id=local/x"])
+    policy = cfg.policy
+    for field, value in APPENDIX_A.items():
+        assert getattr(policy, field) == value, (field, getattr(policy, field), value)
+    assert (cfg.batch_size, cfg.steps) == (256, 20_000)  # effective batch 256 on one process; 20k updates
+    opt = policy.get_optimizer_preset()
+    assert type(opt).__name__ == "AdamWConfig" and opt.lr == 1e-4
+    assert policy.get_scheduler_preset() is None  # constant learning rate
+    # Template bank size 256 = (224 / 14)^2: 0 resolves to one template per depth patch.
+    assert policy.template_bank_size in (0, 256) and (policy.image_size // 14) ** 2 == 256
+
+
+def test_tiny_preset_says_what_it_trains():
+    cfg = draccus.parse(TrainPipelineConfig, config_path=str(PRESETS[0].parent / "evoscene_tiny.json"),
+                        args=["--dataset.repo_id=local/x"])
+    # No training-only heads and the cold prior unless asked (the demo adds the heads): README's Presets row.
+    assert cfg.policy.loss_hooks == [] and cfg.policy.train_prior_mode == "cold"

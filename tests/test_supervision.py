@@ -334,7 +334,9 @@ ABLATIONS = {  # name: (hooks, prior at inference); the paper's additive table a
     "rep_pred_prior": ({"rep", "pred"}, "recurrent"),
     "geo_prior": ({"geo"}, "recurrent"),
     "full": ({"rep", "pred", "geo"}, "recurrent"),
+    "lingbot_vla": (set(), "cold"),  # also scene_prefix / scene_tokens off (tests/test_ablation_rows.py)
 }
+SWITCHES = ("loss_hooks", "prior_mode", "scene_prefix", "scene_tokens")
 
 
 def test_ablation_presets_cover_every_row():
@@ -348,6 +350,6 @@ def test_ablation_presets_cover_every_row():
         assert set(policy["loss_hooks"]) == hooks and policy["prior_mode"] == prior, name
         # Same run otherwise: only the supervision and prior switches differ from the tiny preset.
         assert {k: v for k, v in preset.items() if k != "policy"} == {k: v for k, v in tiny.items() if k != "policy"}
-        rest = {k: v for k, v in policy.items() if k not in ("loss_hooks", "prior_mode")}
-        assert rest == {k: v for k, v in tiny["policy"].items() if k not in ("loss_hooks", "prior_mode")}, name
+        rest = {k: v for k, v in policy.items() if k not in SWITCHES}
+        assert rest == {k: v for k, v in tiny["policy"].items() if k not in SWITCHES}, name
         EvoSceneConfig(**{k: v for k, v in policy.items() if k != "type"})

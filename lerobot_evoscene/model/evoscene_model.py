@@ -66,7 +66,9 @@ class EvoSceneModel(nn.Module):
         self.backbone = QwenVLBackbone(cfg)
         dims = self.backbone.dims
         d = dims.hidden_size
-        self.scene_prefix = ScenePrefix(num_views, cfg.n_obs_slots, cfg.n_prior_slots, d, self.backbone.embedding_std)
+        # None without a scene prefix (the LingBot-VLA baseline row): its state dict then has no slot keys.
+        self.scene_prefix = (ScenePrefix(num_views, cfg.n_obs_slots, cfg.n_prior_slots, d, self.backbone.embedding_std)
+                             if cfg.scene_prefix else None)
         # Built only when configured, so checkpoints without it keep their exact state-dict keys.
         self.keypoints = (VisualKeypoints(num_views, image_shape, cfg.keypoints_per_view, cfg.keypoint_channels,
                                           cfg.keypoint_route, d, self.backbone.embedding_std)
@@ -101,6 +103,10 @@ class EvoSceneModel(nn.Module):
         self.scene_out = nn.Linear(w, d)
         nn.init.normal_(self.scene_token_embed, std=0.02)
 
+    def first_chunk_prior(self, batch_size: int) -> torch.Tensor | None:
+        """The learned prior of an episode's first chunk (None without a scene prefix)."""
+        return None if self.scene_prefix is None else self.scene_prefix.first_chunk_prior(batch_size)
+
     @property
     def hidden_size(self) -> int:
         return self.backbone.dims.hidden_size
@@ -112,18 +118,24 @@ class EvoSceneModel(nn.Module):
 
     # --- prefix ------------------------------------------------------------------------------------
     def encode_prefix(self, images: list[torch.Tensor], lang_tokens: torch.Tensor, lang_mask: torch.Tensor,
-                      prior: torch.Tensor) -> PrefixOutput:
-        """One VLM pass over [images, language, obs slots, prior slots]; `prior` is (B, N_prior, D) standardized."""
+                      prior: torch.Tensor | None) -> PrefixOutput:
+        """One VLM pass over [images, language, obs slots, prior slots]; `prior` is (B, N_prior, D) standardized.
+
+        Without a scene prefix the pass is over [images, language] only and `prior` is ignored.
+        """
         img = self.backbone.embed_images(images)
         keypoints = self.keypoints(images) if self.keypoints is not None else None
         if keypoints is not None and self.keypoints.to_prefix:
             img = [torch.cat([t, k.to(t.dtype)], dim=1) for t, k in zip(img, self.keypoints.tokens(keypoints))]
         lang = self.backbone.embed_language(lang_tokens)
-        obs, pri = self.scene_prefix.slot_embeddings(prior)
         dtype = lang.dtype
-        embeds = torch.cat([t.to(dtype) for t in img] + [lang, obs.to(dtype), pri.to(dtype)], dim=1)
-        layout = PrefixLayout.build([t.shape[1] for t in img], lang.shape[1], self.cfg.n_obs_slots,
-                                    self.cfg.n_prior_slots)
+        if self.scene_prefix is not None:
+            obs, pri = self.scene_prefix.slot_embeddings(prior)
+            slots, n_obs, n_prior = [obs.to(dtype), pri.to(dtype)], self.cfg.n_obs_slots, self.cfg.n_prior_slots
+        else:
+            slots, n_obs, n_prior = [], 0, 0  # zero-length slot segments: the layout and masks stay the same code
+        embeds = torch.cat([t.to(dtype) for t in img] + [lang, *slots], dim=1)
+        layout = PrefixLayout.build([t.shape[1] for t in img], lang.shape[1], n_obs, n_prior)
         b = embeds.shape[0]
         valid = torch.ones(b, layout.length, dtype=torch.bool, device=embeds.device)
         valid[:, layout.span(LANGUAGE)] = lang_mask.bool()

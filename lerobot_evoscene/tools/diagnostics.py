@@ -112,7 +112,7 @@ def decode_scene_depth(checkpoint: Path, dataset_root: Path, repo_id: str, frame
     keep = {k: v for k, v in item.items() if k.startswith("observation.") or k in ("task", "index")}
     batch = pre(keep)
     inp = policy._inputs(batch, training=False)
-    prior = policy.model.scene_prefix.first_chunk_prior(1)
+    prior = policy.model.first_chunk_prior(1)
     prefix = policy.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior)
     pred = hook.decoder(prefix.image_hidden, prefix.s_obs, prefix.s_p)[0]  # (V, grid², sub²) log-depth
     from lerobot_evoscene.data.teacher_data import read_columns

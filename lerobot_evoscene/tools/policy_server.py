@@ -13,8 +13,8 @@ This is LeRobot's own `PolicyServer` (lerobot.async_inference.policy_server) wit
   two observations' timesteps (the client executes chunk k's actions at timesteps i_0, i_0+1, ... from the
   observation's own), capped at the actions it was sent.
 
-LeRobot's server unpickles whatever a client sends (`pickle.loads(request.data)`), so anyone who can reach
-the port can run code on this machine. It binds to 127.0.0.1 unless `--host` says otherwise; never expose it
+LeRobot's server unpickles whatever a client sends (its SendPolicyInstructions and SendObservations), so
+anyone who can reach the port can run code on this machine. It binds to 127.0.0.1 unless `--host` says otherwise; never expose it
 beyond a network you trust.
 """
 
