@@ -69,3 +69,19 @@ def fixed_noise(policy, b: int, seed: int = 123):
     a = torch.randn(b, cfg.chunk_size, policy.action_dim, generator=g)
     z = torch.randn(b, policy.model.num_scene_frames, cfg.n_prior_slots, policy.model.hidden_size, generator=g)
     return a, z
+
+
+def robot_observation(seed: int) -> dict:
+    """A raw robot observation as LeRobot's deployment paths receive it: named state values, HWC uint8 cameras."""
+    import numpy as np
+
+    g = np.random.default_rng(seed)
+    obs = {f"s{i}": float(x) for i, x in enumerate(g.normal(size=STATE_DIM))}
+    obs.update({v: g.integers(0, 256, (32, 32, 3), dtype=np.uint8) for v in VIEWS})
+    return obs
+
+
+def unit_stats() -> dict:
+    """Identity normalization stats for the pre/post-processors of a tiny policy."""
+    return {"observation.state": {"mean": torch.zeros(STATE_DIM), "std": torch.ones(STATE_DIM)},
+            ACTION: {"mean": torch.zeros(ACTION_DIM), "std": torch.ones(ACTION_DIM)}}

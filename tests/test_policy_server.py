@@ -4,10 +4,10 @@ import pickle
 import socket
 import time
 
-import numpy as np
 import pytest
 import torch
-from helpers import STATE_DIM, VIEWS, tiny_config
+from helpers import STATE_DIM, VIEWS, tiny_config, unit_stats
+from helpers import robot_observation as raw_observation
 
 grpc = pytest.importorskip("grpc", reason="LeRobot's async extra: pip install -e '.[async]'")
 
@@ -34,14 +34,6 @@ def robot_features():
     return {**{f"s{i}": float for i in range(STATE_DIM)}, **{v: (32, 32, 3) for v in VIEWS}}
 
 
-def robot_observation(seed: int) -> dict:
-    g = np.random.default_rng(seed)
-    obs = {f"s{i}": float(x) for i, x in enumerate(g.normal(size=STATE_DIM))}
-    obs.update({v: g.integers(0, 256, (32, 32, 3), dtype=np.uint8) for v in VIEWS})
-    obs["task"] = "reach the marker"
-    return obs
-
-
 @pytest.fixture
 def served(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # LeRobot's server logs under ./logs
@@ -50,8 +42,7 @@ def served(tmp_path, monkeypatch):
     ckpt = tmp_path / "ckpt"
     policy = EvoScenePolicy(cfg)
     policy.save_pretrained(ckpt)
-    stats = {"observation.state": {"mean": torch.zeros(STATE_DIM), "std": torch.ones(STATE_DIM)},
-             "action": {"mean": torch.zeros(4), "std": torch.ones(4)}}
+    stats = unit_stats()
     for proc in make_evoscene_pre_post_processors(cfg, dataset_stats=stats):
         proc.save_pretrained(ckpt)
     server_cfg = PolicyServerConfig(host="127.0.0.1", port=free_port(), inference_latency=0.0, obs_queue_timeout=10)
@@ -73,6 +64,10 @@ def connect(stub, ckpt):
                                                                       use_video=False),
                               actions_per_chunk=CHUNK, device="cpu")
     stub.SendPolicyInstructions(services_pb2.PolicySetup(data=pickle.dumps(spec)), timeout=60)
+
+
+def robot_observation(seed: int) -> dict:
+    return {**raw_observation(seed), "task": "reach the marker"}  # the robot client adds the task
 
 
 def act(stub, timestep: int, seed: int) -> list:

@@ -7,9 +7,8 @@ thread exactly as `lerobot-rollout --inference.type=rtc` does. Every test stops 
 import time
 from types import SimpleNamespace
 
-import numpy as np
 import torch
-from helpers import STATE_DIM, VIEWS, fixed_noise, tiny_config
+from helpers import STATE_DIM, VIEWS, fixed_noise, robot_observation, tiny_config, unit_stats
 from lerobot.policies.rtc.action_queue import ActionQueue
 from lerobot.policies.rtc.configuration_rtc import RTCConfig
 from lerobot.rollout.inference.rtc import RTCInferenceEngine, supports_rtc_inference
@@ -29,13 +28,6 @@ def hw_features():
     return feats
 
 
-def robot_observation(seed: int) -> dict:
-    g = np.random.default_rng(seed)
-    obs = {f"s{i}": float(x) for i, x in enumerate(g.normal(size=STATE_DIM))}
-    obs.update({v: g.integers(0, 256, (32, 32, 3), dtype=np.uint8) for v in VIEWS})
-    return obs
-
-
 def build(prior_mode="recurrent"):
     torch.manual_seed(0)
     policy = EvoScenePolicy(tiny_config(chunk_size=CHUNK, n_action_steps=CHUNK, key_frame_offsets=[2, 5, 8],
@@ -43,8 +35,7 @@ def build(prior_mode="recurrent"):
     policy.config.rtc_config = RTCConfig(execution_horizon=HORIZON)  # what lerobot-rollout does for --inference.type=rtc
     policy.init_rtc_processor()
     policy.eval()
-    stats = {"observation.state": {"mean": torch.zeros(STATE_DIM), "std": torch.ones(STATE_DIM)},
-             "action": {"mean": torch.zeros(4), "std": torch.ones(4)}}
+    stats = unit_stats()
     pre, post = make_evoscene_pre_post_processors(policy.config, dataset_stats=stats)
     return policy, pre, post
 
