@@ -26,6 +26,10 @@ def test_demo_pipeline_smallest(tmp_path):
     assert {"success_trained_pc", "success_blind_pc", "success_untrained_pc"} <= set(summary)
     blind_log = (out / "logs" / "eval_blind.log").read_text()
     assert "--env.view_dropout=1.0" in blind_log.splitlines()[0]
+    # Every evaluation renders as the demonstrations were recorded (the demo's faster, non-anti-aliased default).
+    for name in ("trained", "blind", "untrained"):
+        assert "--env.msaa_samples=0" in (out / "logs" / f"eval_{name}.log").read_text().splitlines()[0]
+    assert summary["msaa_samples"] == 0
     assert list((out / "eval_trained" / "videos").rglob("*.mp4"))
     deploy = out / "deploy"
     for f in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json", "README.md"):

@@ -62,6 +62,29 @@ def test_resolution_is_configurable():
     env.close()
 
 
+def test_msaa_samples_changes_only_the_edges_and_reaches_the_env_from_the_config():
+    frames = {}
+    for samples in (4, 0):
+        env = EvoSceneFetchEnv("push", msaa_samples=samples)
+        obs, _ = env.reset(seed=3)
+        frames[samples] = obs["pixels"]["external"].astype(int)
+        env.close()
+    diff = np.abs(frames[4] - frames[0]).max(axis=-1)
+    # Same scene, same camera: anti-aliasing moves only the pixels on edges, so most are unchanged.
+    assert diff.max() > 0 and (diff > 0).mean() < 0.25
+    cfg = EvoSceneFetchEnvConfig(task="push", msaa_samples=0)
+    vec = cfg.create_envs(n_envs=1)["push"][0]
+    obs, _ = vec.reset(seed=[3])
+    assert np.array_equal(obs["pixels"]["external"][0].astype(int), frames[0])
+    vec.close()
+    assert EvoSceneFetchEnvConfig(task="push").gym_kwargs["msaa_samples"] == 4  # recordings before the option
+    for bad in (-1, 17, 2.0, True):
+        with pytest.raises(ValueError, match=r"--env.msaa_samples is the number of anti-aliasing samples.*\[0, 16\]"):
+            EvoSceneFetchEnvConfig(task="push", msaa_samples=bad)
+        with pytest.raises(ValueError, match="msaa_samples is the number of anti-aliasing samples"):
+            EvoSceneFetchEnv("push", msaa_samples=bad)
+
+
 def test_agent_pos_carries_no_object_pose(envs):
     env = envs["pick_place"]
     obs, _ = env.reset(seed=3)

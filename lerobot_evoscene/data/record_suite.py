@@ -2,7 +2,7 @@
 
     python -m lerobot_evoscene.data.record_suite --root DIR --repo-id local/pick_place \
         --task pick_place --episodes 50 --seed 0 [--randomized] [--overwrite] [--resolution 96] \
-        [--events 'occlude:goal@8'] [--reobserve-steps 4]
+        [--events 'occlude:goal@8'] [--reobserve-steps 4] [--msaa-samples 4]
 
 Keys (see ``lerobot_evoscene.data.keys``): ``observation.images.{head,wrist,external}`` (video),
 ``observation.state`` float32 (10,), ``action`` float32 (4,). Teacher data
@@ -41,6 +41,7 @@ from lerobot_evoscene.data.episode_events import write_episode_events  # noqa: E
 from lerobot_evoscene.data.recording import RecordReport, create_dataset, prepare_root, record_episodes  # noqa: E402
 from lerobot_evoscene.data.teacher_data import write_episode  # noqa: E402
 from lerobot_evoscene.envs.events import parse_events  # noqa: E402
+from lerobot_evoscene.envs.rendering import MSAA_SAMPLES  # noqa: E402
 from lerobot_evoscene.envs.tasks import TASK_NAMES, make_task  # noqa: E402
 
 FPS = 25  # EvoSceneFetchEnv.metadata["render_fps"]
@@ -89,6 +90,7 @@ def record_suite_report(
     episode_length: int | None = None,
     events: str = "",
     reobserve_steps: int | None = None,
+    msaa_samples: int = MSAA_SAMPLES,
 ) -> RecordReport:
     from lerobot_evoscene.envs.experts import run_expert_episode
     from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
@@ -100,7 +102,7 @@ def record_suite_report(
     root = prepare_root(root, overwrite)
     env = EvoSceneFetchEnv(
         task, resolution=resolution, randomized=randomized, episode_length=episode_length, events=events,
-        reobserve_steps=reobserve_steps,
+        reobserve_steps=reobserve_steps, msaa_samples=msaa_samples,
     )  # fmt: skip
     try:
         dataset = create_dataset(root, repo_id, FPS, suite_features(resolution), ROBOT_TYPE)
@@ -146,11 +148,12 @@ def record_suite(
     episode_length: int | None = None,
     events: str = "",
     reobserve_steps: int | None = None,
+    msaa_samples: int = MSAA_SAMPLES,
 ) -> Path:
     """Record ``episodes`` successful expert episodes of ``task``; returns the dataset root."""
     report = record_suite_report(
         root, repo_id, task, episodes, seed, randomized, resolution, overwrite, teacher, episode_length, events,
-        reobserve_steps,
+        reobserve_steps, msaa_samples,
     )
     logger.info(report.summary())
     return report.root
@@ -170,12 +173,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episode-length", type=int, default=None)
     p.add_argument("--events", default="", help="scheduled scene events, e.g. 'occlude:goal@8;drop_views@20'")
     p.add_argument("--reobserve-steps", type=int, default=None, help="memory tasks: steps per policy call (4)")
+    p.add_argument("--msaa-samples", type=int, default=MSAA_SAMPLES,
+                   help="anti-aliasing samples per pixel (0: about 2x faster; evaluate with the same --env.msaa_samples)")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         report = record_suite_report(
             a.root, a.repo_id, a.task, a.episodes, a.seed, a.randomized, a.resolution, a.overwrite,
-            not a.no_teacher, a.episode_length, a.events, a.reobserve_steps,
+            not a.no_teacher, a.episode_length, a.events, a.reobserve_steps, a.msaa_samples,
         )  # fmt: skip
     except (FileExistsError, ValueError) as e:
         p.error(str(e))

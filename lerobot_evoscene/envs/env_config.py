@@ -20,6 +20,7 @@ from lerobot.envs.configs import EnvConfig
 
 from lerobot_evoscene.data.keys import ACTION_DIM, ACTION_KEY, STATE_DIM, STATE_KEY, VIEWS, env_pixels_key, image_key
 from lerobot_evoscene.envs.events import parse_events
+from lerobot_evoscene.envs.rendering import MSAA_SAMPLES, check_msaa_samples
 from lerobot_evoscene.envs.registration import gym_id
 from lerobot_evoscene.envs.tasks import REOBSERVE_STEPS, TASK_NAMES
 
@@ -62,6 +63,9 @@ class EvoSceneFetchEnvConfig(EnvConfig):
     events: str = ""
     # Memory tasks: steps the policy executes per chunk call; cue and delay last whole periods of it.
     reobserve_steps: int = REOBSERVE_STEPS
+    # Anti-aliasing samples per pixel of the render; use the value the training data was recorded with
+    # (the recorder's --msaa-samples). 0 renders about 2x faster on a CPU.
+    msaa_samples: int = MSAA_SAMPLES
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
     )
@@ -88,6 +92,7 @@ class EvoSceneFetchEnvConfig(EnvConfig):
         period = self.reobserve_steps
         if isinstance(period, bool) or not isinstance(period, int) or period <= 0:
             raise ValueError(f"--env.reobserve_steps must be a positive int (steps per chunk call), got {period!r}.")
+        check_msaa_samples(self.msaa_samples, field="--env.msaa_samples")
         for v in VIEWS:
             self.features[env_pixels_key(v)] = PolicyFeature(
                 type=FeatureType.VISUAL, shape=(self.resolution, self.resolution, 3)
@@ -111,6 +116,7 @@ class EvoSceneFetchEnvConfig(EnvConfig):
             "episode_length": self.episode_length,
             "events": self.events,
             "reobserve_steps": self.reobserve_steps,
+            "msaa_samples": self.msaa_samples,
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:

@@ -24,6 +24,7 @@ from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv  # noqa: E402
 
 from lerobot_evoscene.data.keys import DEPTH_MAX_M, VIEWS  # noqa: E402
 from lerobot_evoscene.envs.events import OCCLUDER, OCCLUDER_HALF, OCCLUDER_RGBA  # noqa: E402
+from lerobot_evoscene.envs.rendering import MSAA_SAMPLES, check_msaa_samples  # noqa: E402
 
 FETCH_ASSETS = Path(gymnasium_robotics.__file__).parent / "envs" / "assets"
 
@@ -358,9 +359,11 @@ def _track_renderer(renderer) -> None:
 class MultiViewCamera:
     """Renders the three views (RGB, and depth on request) and reports each camera's geometry."""
 
-    def __init__(self, model: mujoco.MjModel, resolution: int, views: tuple[str, ...] = VIEWS):
+    def __init__(self, model: mujoco.MjModel, resolution: int, views: tuple[str, ...] = VIEWS,
+                 msaa_samples: int = MSAA_SAMPLES):
         if not isinstance(resolution, int | np.integer) or resolution <= 0:
             raise ValueError(f"resolution must be a positive int (pixels per side), got {resolution!r}.")
+        check_msaa_samples(msaa_samples)
         self.model = model
         self.resolution = int(resolution)
         self.views = tuple(views)
@@ -380,6 +383,7 @@ class MultiViewCamera:
         # The offscreen buffer must be at least as large as the render target.
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.resolution)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.resolution)
+        model.vis.quality.offsamples = int(msaa_samples)  # read when the renderer's context is made
         self._renderer = mujoco.Renderer(model, self.resolution, self.resolution)
         _track_renderer(self._renderer)
 

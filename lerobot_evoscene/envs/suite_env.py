@@ -28,6 +28,7 @@ from gymnasium import spaces  # noqa: E402
 from lerobot_evoscene.data.keys import STATE_DIM, VIEWS  # noqa: E402
 from lerobot_evoscene.envs.events import EpisodeEvents, Event, check_targets, needs_occluder, parse_events  # noqa: E402
 from lerobot_evoscene.envs.fetch_scene import FetchScene, MultiViewCamera  # noqa: E402
+from lerobot_evoscene.envs.rendering import MSAA_SAMPLES  # noqa: E402
 from lerobot_evoscene.envs.tasks import make_task  # noqa: E402
 
 DEFAULT_RESOLUTION = 96
@@ -47,6 +48,7 @@ class EvoSceneFetchEnv(gym.Env):
         render_mode: str = "rgb_array",
         events: str | tuple[Event, ...] = "",
         reobserve_steps: int | None = None,
+        msaa_samples: int = MSAA_SAMPLES,
     ):
         super().__init__()
         if not isinstance(resolution, int | np.integer) or isinstance(resolution, bool) or resolution <= 0:
@@ -75,7 +77,8 @@ class EvoSceneFetchEnv(gym.Env):
             block_gripper=self.task_obj.block_gripper,
             gripper_extra_height=self.task_obj.gripper_extra_height,
         )
-        self.camera = MultiViewCamera(self.scene.model, self.resolution, VIEWS)
+        self.msaa_samples = int(msaa_samples)
+        self.camera = MultiViewCamera(self.scene.model, self.resolution, VIEWS, msaa_samples)
         r = self.resolution
         self.observation_space = spaces.Dict(
             {

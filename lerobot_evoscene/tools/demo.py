@@ -86,6 +86,7 @@ def eval_command(policy_path: Path, out: Path, args, view_dropout: float = 0.0) 
     return [BIN / "lerobot-eval", f"--policy.path={policy_path}", "--env.type=evoscene_fetch",
             f"--env.task={args.task}", f"--env.resolution={args.resolution}",
             f"--env.randomized={str(args.randomized).lower()}", f"--env.view_dropout={view_dropout}",
+            f"--env.msaa_samples={args.msaa_samples}",
             f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={min(args.eval_episodes, 10)}",
             "--eval.use_async_envs=false", "--policy.device=cpu", f"--seed={args.eval_seed}", f"--output_dir={out}"]
 
@@ -129,7 +130,8 @@ def act_once(deploy: Path, args) -> list[float]:
 
     policy = EvoScenePolicy.from_pretrained(deploy)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(deploy))
-    env = gym.make(GYM_IDS[args.task], resolution=args.resolution, randomized=args.randomized)
+    env = gym.make(GYM_IDS[args.task], resolution=args.resolution, randomized=args.randomized,
+                   msaa_samples=args.msaa_samples)
     obs, _ = env.reset(seed=args.eval_seed)
     batch = preprocess_observation({"pixels": {k: v[None] for k, v in obs["pixels"].items()},
                                     "agent_pos": obs["agent_pos"][None]})
@@ -149,6 +151,9 @@ def parse_args(argv=None):
                    help="Rand placements (default; reach's marker can be anywhere, so only a policy that sees it "
                         "succeeds); --no-randomized for Clean")
     p.add_argument("--resolution", type=int, default=96)
+    p.add_argument("--msaa-samples", type=int, default=0,
+                   help="anti-aliasing samples per pixel, for recording and every evaluation alike (0: the demo's "
+                        "default, about 2x faster rendering on a CPU than MuJoCo's 4)")
     p.add_argument("--steps", type=int, default=1000, help="lerobot-train steps")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--chunk-size", type=int, default=16)
@@ -185,7 +190,8 @@ def main(argv=None) -> dict:
     from lerobot_evoscene.data.record_suite import record_suite_report
 
     report = record_suite_report(data_root, repo_id, args.task, args.episodes, seed=args.seed,
-                                 randomized=args.randomized, resolution=args.resolution, teacher=True)
+                                 randomized=args.randomized, resolution=args.resolution, teacher=True,
+                                 msaa_samples=args.msaa_samples)
     print("  " + report.summary(), flush=True)
 
     banner(2, total, f"Training EvoScene ({args.config.name}, {args.steps} steps) with lerobot-train")
@@ -235,7 +241,7 @@ def main(argv=None) -> dict:
     figures = out / "figures"
     depth_png = scene_depth_figure(ckpt, data_root, repo_id, figures / "scene_depth.png")
     traj_png = plot_trajectory(deploy, args.task, args.resolution, args.eval_seed, figures / "trajectory.png",
-                               randomized=args.randomized)
+                               randomized=args.randomized, msaa_samples=args.msaa_samples)
 
     def rel(p: Path) -> str:  # the folder can move (or be committed): paths are relative to it
         return str(Path(p).relative_to(out))
@@ -243,6 +249,7 @@ def main(argv=None) -> dict:
     summary = {
         "task": args.task,
         "randomized": args.randomized,
+        "msaa_samples": args.msaa_samples,
         "success_trained_pc": trained["pc_success"],
         "success_blind_pc": blind["pc_success"],
         "success_untrained_pc": untrained["pc_success"],

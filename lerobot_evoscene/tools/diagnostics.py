@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_evoscene.envs.rendering import MSAA_SAMPLES
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
@@ -26,7 +28,8 @@ def _pyplot():
     return plt
 
 
-def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, randomized: bool = False):
+def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, randomized: bool = False,
+                       msaa_samples: int = MSAA_SAMPLES):
     """One episode with the policy and one with the scripted expert from the same initial state."""
     import gymnasium as gym
     from lerobot.envs.utils import preprocess_observation
@@ -38,7 +41,7 @@ def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, 
 
     policy = EvoScenePolicy.from_pretrained(policy_dir)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(policy_dir))
-    env = gym.make(GYM_IDS[task], resolution=resolution, randomized=randomized)
+    env = gym.make(GYM_IDS[task], resolution=resolution, randomized=randomized, msaa_samples=msaa_samples)
     obs, info = env.reset(seed=seed)
     policy.reset()
     path, success = [obs["agent_pos"][:3].copy()], False
@@ -60,9 +63,9 @@ def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, 
 
 
 def plot_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, out: Path,
-                    randomized: bool = False) -> Path:
+                    randomized: bool = False, msaa_samples: int = MSAA_SAMPLES) -> Path:
     plt = _pyplot()
-    path, expert, success = rollout_trajectory(Path(policy_dir), task, resolution, seed, randomized)
+    path, expert, success = rollout_trajectory(Path(policy_dir), task, resolution, seed, randomized, msaa_samples)
     fig = plt.figure(figsize=(6, 5))
     ax = fig.add_subplot(projection="3d")
     ax.plot(*path.T, "-o", ms=2, color="tab:blue", label=f"EvoScene ({'success' if success else 'failure'})")
@@ -192,12 +195,14 @@ def main(argv=None):
     t.add_argument("--resolution", type=int, default=96)
     t.add_argument("--seed", type=int, default=10_000)
     t.add_argument("--randomized", action="store_true", help="Rand placements")
+    t.add_argument("--msaa-samples", type=int, default=MSAA_SAMPLES, help="the training data's anti-aliasing samples")
     t.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     if args.cmd == "scene-depth":
         print(scene_depth_figure(args.checkpoint, args.dataset_root, args.repo_id, args.out, args.frame))
     else:
-        print(plot_trajectory(args.checkpoint, args.task, args.resolution, args.seed, args.out, args.randomized))
+        print(plot_trajectory(args.checkpoint, args.task, args.resolution, args.seed, args.out, args.randomized,
+                              args.msaa_samples))
 
 
 if __name__ == "__main__":

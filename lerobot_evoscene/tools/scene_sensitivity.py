@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_evoscene.envs.rendering import MSAA_SAMPLES
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
@@ -35,7 +37,7 @@ def _cosine(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def scene_sensitivity(policy_dir: Path, task: str, randomized: bool, scenes: int, actions: int, seed: int,
-                      resolution: int = 96) -> dict:
+                      resolution: int = 96, msaa_samples: int = MSAA_SAMPLES) -> dict:
     import gymnasium as gym
     from lerobot.envs.utils import preprocess_observation
     from lerobot.policies.factory import make_pre_post_processors
@@ -49,7 +51,7 @@ def scene_sensitivity(policy_dir: Path, task: str, randomized: bool, scenes: int
     if actions > policy.config.chunk_size:
         raise ValueError(f"--actions {actions} exceeds the policy's chunk_size {policy.config.chunk_size}.")
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(policy_dir))
-    env = gym.make(GYM_IDS[task], resolution=resolution, randomized=randomized)
+    env = gym.make(GYM_IDS[task], resolution=resolution, randomized=randomized, msaa_samples=msaa_samples)
     observations, expert_moves = [], []
     for s in range(seed, seed + scenes):
         obs, _ = env.reset(seed=s)
@@ -101,6 +103,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--actions", type=int, default=8, help="first actions of the chunk to compare")
     p.add_argument("--seed", type=int, default=5000, help="env seed of the first scene")
     p.add_argument("--resolution", type=int, default=96, help="camera resolution (the training data's)")
+    p.add_argument("--msaa-samples", type=int, default=MSAA_SAMPLES, help="anti-aliasing samples (the training data's)")
     p.add_argument("--out", type=Path, default=None, help="also write the result as JSON here")
     a = p.parse_args(argv)
     if not (a.checkpoint / "config.json").is_file():
@@ -108,7 +111,8 @@ def main(argv: list[str] | None = None) -> None:
                 "(e.g. outputs/.../checkpoints/last/pretrained_model).")
     if a.scenes < 2 or a.actions < 1:
         p.error("--scenes must be >= 2 and --actions >= 1.")
-    r = scene_sensitivity(a.checkpoint, a.task, a.randomized, a.scenes, a.actions, a.seed, a.resolution)
+    r = scene_sensitivity(a.checkpoint, a.task, a.randomized, a.scenes, a.actions, a.seed, a.resolution,
+                          a.msaa_samples)
     print(f"scene sensitivity, {a.task} ({'Rand' if a.randomized else 'Clean'}), {a.scenes} scenes, first "
           f"{a.actions} actions' mean (x, y):")
     print(f"  expert spread {r['expert_spread']:.3f}")
