@@ -19,6 +19,7 @@ TRAIN_PRIOR_MODES = ("cold", "warm")
 TIME_SAMPLINGS = ("uniform", "beta")
 DTYPES = ("float32", "bfloat16")
 KEYPOINT_ROUTES = ("prefix", "state", "both")
+EXPERT_TIME_CONDITIONINGS = ("mlp", "sinusoidal", "mlp_silu")
 
 
 class EvoSceneConfigError(ValueError):
@@ -78,11 +79,17 @@ class EvoSceneConfig(PreTrainedConfig):
     vlm_num_kv_heads: int = 2
     vlm_intermediate_size: int = 256
     vlm_vocab_size: int = 272
+    # RMSNorm epsilon of the random-init VLM (a pretrained backbone brings its own; Qwen2.5-VL-3B: 1e-6). The
+    # expert's norms use the same value.
+    vlm_rms_norm_eps: float = 1e-5
     vision_depth: int = 2
     vision_hidden_size: int = 64
     vision_num_heads: int = 2
     vision_intermediate_size: int = 128
     freeze_vision_encoder: bool = False
+    # RoPE base of the VLM prefix and the action expert; 0 -> the backbone's own (Qwen2.5-VL-3B: 1e6, the
+    # random-init VLM: 1e4). LingBot-VLA rotates both with base 1e4 whatever the Qwen config says.
+    rope_theta: float = 0.0
 
     # --- from-scratch visual path (model/visual_keypoints.py; off by default: the image path is then exactly
     # Qwen2.5-VL's) ---------------------------------------------------------------------------------
@@ -104,6 +111,13 @@ class EvoSceneConfig(PreTrainedConfig):
     expert_depth: int = 0  # 0 -> as deep as the VLM (layer-wise attention to the prefix cache)
     expert_num_heads: int = 0  # 0 -> as many query heads as the VLM; head_dim and KV heads follow the VLM
     expert_intermediate_size: int = 0  # 0 -> 4 x expert_width
+    # What the expert's AdaRMS norms are conditioned on: "mlp" = Linear-SiLU-Linear of the sine-cosine flow-time
+    # features; "sinusoidal" = the features themselves (LingBot-VLA's released form, adanorm_time without
+    # separate_time_proj); "mlp_silu" = Linear-SiLU-Linear-SiLU (LingBot-VLA's separate_time_proj).
+    expert_time_conditioning: str = "mlp"
+    # True: a noisy action token is MLP([action_in(a^τ), sincos(τ)]), pi0's action-time MLP (LingBot-VLA's
+    # released form); False: action_in(a^τ), τ entering through the AdaRMS norms only.
+    action_time_mlp: bool = False
 
     # --- flow matching ------------------------------------------------------------------------------
     num_inference_steps: int = 10  # Euler steps
@@ -159,6 +173,9 @@ class EvoSceneConfig(PreTrainedConfig):
         self._check_choice("time_sampling", TIME_SAMPLINGS)
         self._check_choice("dtype", DTYPES)
         self._check_choice("keypoint_route", KEYPOINT_ROUTES)
+        self._check_choice("expert_time_conditioning", EXPERT_TIME_CONDITIONINGS)
+        if self.rope_theta < 0:
+            raise EvoSceneConfigError(f"`rope_theta` must be >= 0 (0 = the backbone's own), got {self.rope_theta}.")
         for name in ("keypoints_per_view", "random_shift_px"):
             if getattr(self, name) < 0:
                 raise EvoSceneConfigError(f"`{name}` must be >= 0 (0 = off), got {getattr(self, name)}.")

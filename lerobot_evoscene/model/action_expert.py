@@ -29,6 +29,21 @@ def sinusoidal_time_embedding(tau: torch.Tensor, dim: int, min_period: float, ma
     return torch.cat([angle.sin(), angle.cos()], dim=-1).float()
 
 
+def time_conditioning_mlp(kind: str, width: int) -> nn.Module | None:
+    """What turns the sine-cosine flow-time features into the AdaRMS condition (None: the features themselves).
+
+    "mlp" is EvoScene's own; "sinusoidal" and "mlp_silu" are LingBot-VLA's two forms (`embed_suffix` in
+    lingbotvla/models/vla/pi0/modeling_lingbot_vla.py, without and with `separate_time_proj`), so that its
+    AdaRMS weights see the condition they were trained on.
+    """
+    if kind == "sinusoidal":
+        return None
+    layers = [nn.Linear(width, width), nn.SiLU(), nn.Linear(width, width)]
+    if kind == "mlp_silu":
+        layers.append(nn.SiLU())
+    return nn.Sequential(*layers)
+
+
 class AdaRMSNorm(nn.Module):
     """RMSNorm whose scale, shift and residual gate are set by the flow time (zero-init: a plain pre-norm)."""
 
@@ -75,7 +90,7 @@ class ExpertLayer(nn.Module):
 class ActionExpert(nn.Module):
     def __init__(self, width: int, depth: int, num_heads: int, num_kv_heads: int, head_dim: int,
                  intermediate_size: int, rope_theta: float, rms_norm_eps: float,
-                 min_period: float, max_period: float):
+                 min_period: float, max_period: float, time_conditioning: str = "mlp"):
         super().__init__()
         self.config = Qwen2Config(
             hidden_size=width,
@@ -92,7 +107,7 @@ class ActionExpert(nn.Module):
         self.layers = nn.ModuleList([ExpertLayer(self.config) for _ in range(depth)])
         self.final_norm = AdaRMSNorm(width, rms_norm_eps)
         self.rotary = Qwen2RotaryEmbedding(self.config)
-        self.time_mlp = nn.Sequential(nn.Linear(width, width), nn.SiLU(), nn.Linear(width, width))
+        self.time_mlp = time_conditioning_mlp(time_conditioning, width)
 
     @property
     def width(self) -> int:
@@ -101,7 +116,9 @@ class ActionExpert(nn.Module):
     def forward(self, suffix: torch.Tensor, tau: torch.Tensor, prefix_kv: list[tuple[torch.Tensor, torch.Tensor]],
                 mask: torch.Tensor, position_ids: torch.Tensor) -> torch.Tensor:
         """suffix (B, Ls, W); tau (B,); prefix_kv: one (K, V) per expert layer; mask (B, Ls, Lp+Ls) bool."""
-        cond = self.time_mlp(sinusoidal_time_embedding(tau, self.width, self.min_period, self.max_period))
+        cond = sinusoidal_time_embedding(tau, self.width, self.min_period, self.max_period)
+        if self.time_mlp is not None:
+            cond = self.time_mlp(cond)
         cos, sin = self.rotary(suffix, position_ids)
         h = suffix
         for layer, (k, v) in zip(self.layers, prefix_kv, strict=True):

@@ -41,8 +41,10 @@ def tiny_qwen2_5_vl_config(cfg: EvoSceneConfig) -> Qwen2_5_VLConfig:
         num_key_value_heads=cfg.vlm_num_kv_heads,
         intermediate_size=cfg.vlm_intermediate_size,
         vocab_size=cfg.vlm_vocab_size,
+        rms_norm_eps=cfg.vlm_rms_norm_eps,
         max_position_embeddings=4096,
-        rope_parameters={"rope_type": "default", "rope_theta": 10000.0, "mrope_section": _mrope_section(cfg)},
+        rope_parameters={"rope_type": "default", "rope_theta": cfg.rope_theta or 10000.0,
+                         "mrope_section": _mrope_section(cfg)},
         pad_token_id=0,
     )
     vision = dict(
@@ -77,7 +79,7 @@ class QwenVLBackbone(nn.Module):
     def __init__(self, cfg: EvoSceneConfig):
         super().__init__()
         if cfg.pretrained_backbone_path:
-            self.vlm = self._load_pretrained(cfg.pretrained_backbone_path)
+            self.vlm = self._load_pretrained(cfg.pretrained_backbone_path, cfg.rope_theta)
         else:
             self.vlm = Qwen2_5_VLModel(tiny_qwen2_5_vl_config(cfg))
         vis = self.vlm.config.vision_config
@@ -91,14 +93,19 @@ class QwenVLBackbone(nn.Module):
             self.vlm.visual.requires_grad_(False)
 
     @staticmethod
-    def _load_pretrained(path: str) -> Qwen2_5_VLModel:
-        from transformers import Qwen2_5_VLForConditionalGeneration
+    def _load_pretrained(path: str, rope_theta: float = 0.0) -> Qwen2_5_VLModel:
+        from transformers import AutoConfig, Qwen2_5_VLForConditionalGeneration
 
         local = Path(path).expanduser()
         source = str(local) if local.exists() else path
         try:
+            kwargs = {}
+            if rope_theta:  # the rotary tables are built from the config at construction, so set it before
+                config = AutoConfig.from_pretrained(source)
+                config.text_config.rope_parameters["rope_theta"] = float(rope_theta)
+                kwargs["config"] = config
             full = Qwen2_5_VLForConditionalGeneration.from_pretrained(
-                source, torch_dtype=torch.float32, attn_implementation="sdpa"
+                source, torch_dtype=torch.float32, attn_implementation="sdpa", **kwargs
             )
         except OSError as e:
             raise EvoSceneConfigError(

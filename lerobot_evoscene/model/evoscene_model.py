@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
-from lerobot_evoscene.model.action_expert import ActionExpert
+from lerobot_evoscene.model.action_expert import ActionExpert, sinusoidal_time_embedding
 from lerobot_evoscene.model.backbone import QwenVLBackbone
 from lerobot_evoscene.model.flow_matching import euler_integrate
 from lerobot_evoscene.model.masks import (
@@ -92,11 +92,16 @@ class EvoSceneModel(nn.Module):
             width=w, depth=depth, num_heads=heads, num_kv_heads=dims.num_kv_heads, head_dim=dims.head_dim,
             intermediate_size=cfg.expert_intermediate_size or 4 * w, rope_theta=dims.rope_theta,
             rms_norm_eps=dims.rms_norm_eps, min_period=cfg.min_period, max_period=cfg.max_period,
+            time_conditioning=cfg.expert_time_conditioning,
         )
         self.num_scene_frames = cfg.num_key_frames if cfg.scene_tokens else 0
         self.n_scene_tokens = self.num_scene_frames * cfg.n_prior_slots
         self.state_in = nn.Linear(state_dim + (self.keypoints.state_features if self.keypoints else 0), w)
         self.action_in = nn.Linear(action_dim, w)
+        # pi0's action-time MLP over [action_in(a^τ), sincos(τ)] (LingBot-VLA's `action_time_mlp_in/out`); built
+        # only when configured, so checkpoints without it keep their exact state-dict keys.
+        self.action_time_mlp = (nn.Sequential(nn.Linear(2 * w, w), nn.SiLU(), nn.Linear(w, w))
+                                if cfg.action_time_mlp else None)
         self.scene_in = nn.Linear(d, w)  # D-wide standardized scene space -> expert width
         self.scene_token_embed = nn.Parameter(torch.zeros(self.n_scene_tokens, w))  # which key frame / slot
         self.action_out = nn.Linear(w, action_dim)
@@ -140,6 +145,9 @@ class EvoSceneModel(nn.Module):
         valid = torch.ones(b, layout.length, dtype=torch.bool, device=embeds.device)
         valid[:, layout.span(LANGUAGE)] = lang_mask.bool()
         mask = to_additive(prefix_attention_mask(layout, valid), dtype)
+        # Images then language with no vision start/end tokens and 1-D RoPE positions over the valid tokens, as
+        # LingBot-VLA's `embed_prefix` / `forward` (lingbotvla/models/vla/pi0/modeling_lingbot_vla.py:
+        # `position_ids = cumsum(pad_masks) - 1`), so its VLM weights see the positions they were trained with.
         position_ids = torch.cumsum(valid.long(), dim=1) - 1
         hidden, kv = self.backbone.forward_prefix(embeds, mask, position_ids)
         return PrefixOutput(layout=layout, kv=kv, valid=valid, hidden=hidden, keypoints=keypoints)
@@ -159,7 +167,7 @@ class EvoSceneModel(nn.Module):
                 [
                     self.state_in(r_t)[:, None],
                     self.scene_in(scene_t.float().reshape(b, k * n, d)) + self.scene_token_embed,
-                    self.action_in(actions_t.float()),
+                    self.embed_actions(actions_t.float(), tau.float()),
                 ],
                 dim=1,
             )
@@ -171,6 +179,15 @@ class EvoSceneModel(nn.Module):
             v_scene = self.scene_out(h[:, 1 : 1 + k * n]).reshape(b, k, n, d)
             v_actions = self.action_out(h[:, 1 + k * n :])
         return v_actions, v_scene
+
+    def embed_actions(self, actions_t: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
+        """(B, chunk, A) noisy actions -> (B, chunk, W) expert tokens."""
+        emb = self.action_in(actions_t)
+        if self.action_time_mlp is None:
+            return emb
+        w = emb.shape[-1]
+        t = sinusoidal_time_embedding(tau, w, self.cfg.min_period, self.cfg.max_period)
+        return self.action_time_mlp(torch.cat([emb, t[:, None].expand(-1, emb.shape[1], -1)], dim=-1))
 
     # --- sampling ----------------------------------------------------------------------------------
     def sample(self, images, lang_tokens, lang_mask, prior, state, action_noise, scene_noise,
