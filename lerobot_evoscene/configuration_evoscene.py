@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
@@ -32,6 +33,10 @@ def default_key_frame_offsets(n_action_steps: int, num_key_frames: int) -> list[
     Offset k names the scene after k actions of the chunk have run (frame t+k).
     """
     return [math.ceil(n_action_steps * (i + 1) / num_key_frames) for i in range(num_key_frames)]
+
+
+def _same_path(a: str, b: str) -> bool:
+    return Path(a).expanduser().resolve() == Path(b).expanduser().resolve()
 
 
 @PreTrainedConfig.register_subclass("evoscene")
@@ -90,6 +95,18 @@ class EvoSceneConfig(PreTrainedConfig):
     # RoPE base of the VLM prefix and the action expert; 0 -> the backbone's own (Qwen2.5-VL-3B: 1e6, the
     # random-init VLM: 1e4). LingBot-VLA rotates both with base 1e4 whatever the Qwen config says.
     rope_theta: float = 0.0
+
+    # --- LingBot-VLA initialisation (model/lingbot_init.py) -----------------------------------------
+    # Local folder of a LingBot-VLA checkpoint (safetensors, possibly sharded with model.safetensors.index.json,
+    # e.g. robbyant/lingbot-vla-4b): its VLM, action expert and state / action / time projections replace the
+    # initial weights; scene slots, scene-token embeddings, the keypoint stem and training-only heads stay new.
+    # Strict: an unknown tensor, a missing one or another shape is an error. The Qwen2.5-VL config and
+    # tokenizer still come from `pretrained_backbone_path` (LingBot-VLA's own `tokenizer_path`).
+    pretrained_lingbot_path: str | None = None
+    # LingBot-VLA zero-pads state and action to its max_state_dim / max_action_dim (75). True loads the leading
+    # state_dim / action_dim columns (rows for the output) of its state and action projections: exact for the
+    # state; LingBot-VLA's padded action inputs carried noise, which this policy's narrower input has not.
+    lingbot_slice_robot_dims: bool = False
 
     # --- from-scratch visual path (model/visual_keypoints.py; off by default: the image path is then exactly
     # Qwen2.5-VL's) ---------------------------------------------------------------------------------
@@ -176,6 +193,7 @@ class EvoSceneConfig(PreTrainedConfig):
         self._check_choice("expert_time_conditioning", EXPERT_TIME_CONDITIONINGS)
         if self.rope_theta < 0:
             raise EvoSceneConfigError(f"`rope_theta` must be >= 0 (0 = the backbone's own), got {self.rope_theta}.")
+        self._check_lingbot_init()
         for name in ("keypoints_per_view", "random_shift_px"):
             if getattr(self, name) < 0:
                 raise EvoSceneConfigError(f"`{name}` must be >= 0 (0 = off), got {getattr(self, name)}.")
@@ -266,6 +284,36 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 "teacher='hf_depth' needs `teacher_model_path`, a local folder with a transformers depth model "
                 "(e.g. Depth Anything saved with save_pretrained); nothing is downloaded."
+            )
+
+    def _check_lingbot_init(self) -> None:
+        # The folder itself is checked when a policy is built for training (model/lingbot_init.py), not here:
+        # a checkpoint trained from LingBot-VLA keeps the field in its config.json and must reload where that
+        # folder is absent.
+        path = self.pretrained_lingbot_path
+        if path is None:
+            return
+        if not str(path).strip():
+            raise EvoSceneConfigError(
+                "`pretrained_lingbot_path` is empty; give the local folder of a LingBot-VLA checkpoint or null."
+            )
+        if self.pretrained_backbone_path and _same_path(path, self.pretrained_backbone_path):
+            raise EvoSceneConfigError(
+                f"`pretrained_backbone_path` and `pretrained_lingbot_path` both name {path!r}. The backbone path "
+                "gives the Qwen2.5-VL config and tokenizer LingBot-VLA was built on (its `tokenizer_path`, e.g. "
+                "Qwen/Qwen2.5-VL-3B-Instruct); the LingBot-VLA folder gives the weights."
+            )
+        if not self.pretrained_backbone_path and not self.tokenizer_name:
+            raise EvoSceneConfigError(
+                "`pretrained_lingbot_path` needs the tokenizer LingBot-VLA's language embedding was trained with: "
+                "set `pretrained_backbone_path` to its Qwen2.5-VL folder (LingBot-VLA's `tokenizer_path`), or "
+                "`tokenizer_name` explicitly."
+            )
+        if self.keypoints_per_view and self.keypoint_route in ("state", "both"):
+            raise EvoSceneConfigError(
+                f"`keypoint_route`={self.keypoint_route!r} widens the state token's input beyond the robot state, "
+                "which LingBot-VLA's state projection does not read; use keypoint_route=\"prefix\" or "
+                "keypoints_per_view=0 with `pretrained_lingbot_path`."
             )
 
     def _check_choice(self, name: str, allowed: tuple[str, ...]) -> None:

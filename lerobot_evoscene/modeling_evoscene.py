@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextvars
 import logging
 from collections import deque
 from pathlib import Path
@@ -17,6 +18,7 @@ from lerobot_evoscene.model.augmentation import random_shift, shift_offsets
 from lerobot_evoscene.model.evoscene_model import EvoSceneModel
 from lerobot_evoscene.model.flow_matching import interpolate, time_from_uniform, velocity_target
 from lerobot_evoscene.model.inputs import ModelInputs, parse_batch
+from lerobot_evoscene.model.lingbot_init import LingbotInitReport, init_from_lingbot, lingbot_checkpoint_files
 from lerobot_evoscene.model.scene_prefix import standardize
 from lerobot_evoscene.model.training_noise import SampleNoise
 from lerobot_evoscene.scene_state import RecurrentSceneState
@@ -34,6 +36,9 @@ TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
 # The training-noise counter travels with training checkpoints, so a resumed run draws what an uninterrupted
 # one would (see model/training_noise.py).
 TRAIN_NOISE_FILE = "training_noise_state.safetensors"
+# Set while from_pretrained builds a policy whose weights come from its own checkpoint: the LingBot-VLA folder its
+# config names (a record of how it was initialised) is then neither read nor needed.
+_RELOADING_CHECKPOINT = contextvars.ContextVar("evoscene_reloading_checkpoint", default=False)
 
 
 class EvoSceneCheckpointError(RuntimeError):
@@ -51,6 +56,9 @@ class EvoScenePolicy(PreTrainedPolicy):
         self.image_keys = config.image_keys
         self.state_dim = config.robot_state_feature.shape[0]
         self.action_dim = config.action_feature.shape[0]
+        # Checked before the VLM is built, so a wrong folder fails in seconds, not after loading 3 B weights.
+        lingbot_files = (lingbot_checkpoint_files(config.pretrained_lingbot_path)
+                         if config.pretrained_lingbot_path and not _RELOADING_CHECKPOINT.get() else None)
         if (resolve_tokenizer_name(config.tokenizer_name, config.pretrained_backbone_path) == BYTE_TOKENIZER_NAME
                 and config.pretrained_backbone_path is None and config.vlm_vocab_size < byte_tokenizer_vocab_size()):
             raise EvoSceneConfigError(
@@ -62,6 +70,9 @@ class EvoScenePolicy(PreTrainedPolicy):
         if config.dtype == "bfloat16":
             self.model.backbone.to(torch.bfloat16)
         self.loss_hooks = self._build_loss_hooks(config, dataset_meta)
+        # After the hooks are built, so the summary lists them among the new tensors.
+        self.lingbot_init_report: LingbotInitReport | None = (init_from_lingbot(self, lingbot_files)
+                                                              if lingbot_files else None)
         self._train_noise = SampleNoise(torch.initial_seed())
         self._scene_state = RecurrentSceneState(config.key_frame_offsets, config.chunk_size, config.n_action_steps)
         self.init_rtc_processor()
@@ -269,6 +280,16 @@ class EvoScenePolicy(PreTrainedPolicy):
         return per_sample.mean(), logs
 
     # --- checkpoints -------------------------------------------------------------------------------
+    @classmethod
+    def from_pretrained(cls, *args, **kwargs):
+        """LeRobot's from_pretrained; the checkpoint's weights replace any initialisation, so a LingBot-VLA folder
+        named by its config is not read."""
+        token = _RELOADING_CHECKPOINT.set(True)
+        try:
+            return super().from_pretrained(*args, **kwargs)
+        finally:
+            _RELOADING_CHECKPOINT.reset(token)
+
     def _save_pretrained(self, save_directory: Path, state_dict=None) -> None:
         super()._save_pretrained(save_directory, state_dict=state_dict)
         if self.training:  # a training checkpoint (lerobot-train saves in train mode; exports are in eval mode)
