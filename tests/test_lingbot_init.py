@@ -436,3 +436,15 @@ def test_rope_theta_reaches_a_pretrained_backbone(tmp_path):
     torch.testing.assert_close(rotary.inv_freq, expected)
     assert policy.model.backbone.dims.rope_theta == 10000.0
 
+
+def test_paper_preset_fits_the_released_lingbot_vla_4b_layout():
+    """The paper preset at Qwen2.5-VL-3B sizes against LingBot-VLA-4B's layout (QwenvlWithExpertConfig defaults:
+    expert 768 wide, 36 layers, 16 heads of 128, 2 KV heads, MLP 2752; max_state_dim = max_action_dim = 75)."""
+    from test_presets import paper_policy_on_meta
+
+    policy = paper_policy_on_meta()
+    policy.config.lingbot_slice_robot_dims = True
+    shapes = lingbot_layout(policy.config, state_dim=75, action_dim=75, extras=False)
+    plan = plan_lingbot_init(policy, shapes)
+    assert {k for k in shapes} == {p.source for t in plan.targets for p in t.parts if p.source}
+    assert all(k.startswith("model.scene") for k in plan.new), sorted(plan.new)  # slots, scene tokens, in/out
