@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
@@ -19,6 +20,7 @@ TRAIN_PRIOR_MODES = ("cold", "warm")
 TIME_SAMPLINGS = ("uniform", "beta")
 DTYPES = ("float32", "bfloat16")
 KEYPOINT_ROUTES = ("prefix", "state", "both")
+EXPERT_TIME_CONDITIONINGS = ("mlp", "sinusoidal", "mlp_silu")
 
 
 class EvoSceneConfigError(ValueError):
@@ -31,6 +33,10 @@ def default_key_frame_offsets(n_action_steps: int, num_key_frames: int) -> list[
     Offset k names the scene after k actions of the chunk have run (frame t+k).
     """
     return [math.ceil(n_action_steps * (i + 1) / num_key_frames) for i in range(num_key_frames)]
+
+
+def _same_path(a: str, b: str) -> bool:
+    return Path(a).expanduser().resolve() == Path(b).expanduser().resolve()
 
 
 @PreTrainedConfig.register_subclass("evoscene")
@@ -78,11 +84,29 @@ class EvoSceneConfig(PreTrainedConfig):
     vlm_num_kv_heads: int = 2
     vlm_intermediate_size: int = 256
     vlm_vocab_size: int = 272
+    # RMSNorm epsilon of the random-init VLM (a pretrained backbone brings its own; Qwen2.5-VL-3B: 1e-6). The
+    # expert's norms use the same value.
+    vlm_rms_norm_eps: float = 1e-5
     vision_depth: int = 2
     vision_hidden_size: int = 64
     vision_num_heads: int = 2
     vision_intermediate_size: int = 128
     freeze_vision_encoder: bool = False
+    # RoPE base of the VLM prefix and the action expert; 0 -> the backbone's own (Qwen2.5-VL-3B: 1e6, the
+    # random-init VLM: 1e4). LingBot-VLA rotates both with base 1e4 whatever the Qwen config says.
+    rope_theta: float = 0.0
+
+    # --- LingBot-VLA initialisation (model/lingbot_init.py) -----------------------------------------
+    # Local folder of a LingBot-VLA checkpoint (safetensors, possibly sharded with model.safetensors.index.json,
+    # e.g. robbyant/lingbot-vla-4b): its VLM, action expert and state / action / time projections replace the
+    # initial weights; scene slots, scene-token embeddings, the keypoint stem and training-only heads stay new.
+    # Strict: an unknown tensor, a missing one or another shape is an error. The Qwen2.5-VL config and
+    # tokenizer still come from `pretrained_backbone_path` (LingBot-VLA's own `tokenizer_path`).
+    pretrained_lingbot_path: str | None = None
+    # LingBot-VLA zero-pads state and action to its max_state_dim / max_action_dim (75). True loads the leading
+    # state_dim / action_dim columns (rows for the output) of its state and action projections: exact for the
+    # state; LingBot-VLA's padded action inputs carried noise, which this policy's narrower input has not.
+    lingbot_slice_robot_dims: bool = False
 
     # --- from-scratch visual path (model/visual_keypoints.py; off by default: the image path is then exactly
     # Qwen2.5-VL's) ---------------------------------------------------------------------------------
@@ -104,6 +128,13 @@ class EvoSceneConfig(PreTrainedConfig):
     expert_depth: int = 0  # 0 -> as deep as the VLM (layer-wise attention to the prefix cache)
     expert_num_heads: int = 0  # 0 -> as many query heads as the VLM; head_dim and KV heads follow the VLM
     expert_intermediate_size: int = 0  # 0 -> 4 x expert_width
+    # What the expert's AdaRMS norms are conditioned on: "mlp" = Linear-SiLU-Linear of the sine-cosine flow-time
+    # features; "sinusoidal" = the features themselves (LingBot-VLA's released form, adanorm_time without
+    # separate_time_proj); "mlp_silu" = Linear-SiLU-Linear-SiLU (LingBot-VLA's separate_time_proj).
+    expert_time_conditioning: str = "mlp"
+    # True: a noisy action token is MLP([action_in(a^τ), sincos(τ)]), pi0's action-time MLP (LingBot-VLA's
+    # released form); False: action_in(a^τ), τ entering through the AdaRMS norms only.
+    action_time_mlp: bool = False
 
     # --- flow matching ------------------------------------------------------------------------------
     num_inference_steps: int = 10  # Euler steps
@@ -159,6 +190,10 @@ class EvoSceneConfig(PreTrainedConfig):
         self._check_choice("time_sampling", TIME_SAMPLINGS)
         self._check_choice("dtype", DTYPES)
         self._check_choice("keypoint_route", KEYPOINT_ROUTES)
+        self._check_choice("expert_time_conditioning", EXPERT_TIME_CONDITIONINGS)
+        if self.rope_theta < 0:
+            raise EvoSceneConfigError(f"`rope_theta` must be >= 0 (0 = the backbone's own), got {self.rope_theta}.")
+        self._check_lingbot_init()
         for name in ("keypoints_per_view", "random_shift_px"):
             if getattr(self, name) < 0:
                 raise EvoSceneConfigError(f"`{name}` must be >= 0 (0 = off), got {getattr(self, name)}.")
@@ -249,6 +284,36 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 "teacher='hf_depth' needs `teacher_model_path`, a local folder with a transformers depth model "
                 "(e.g. Depth Anything saved with save_pretrained); nothing is downloaded."
+            )
+
+    def _check_lingbot_init(self) -> None:
+        # The folder itself is checked when a policy is built for training (model/lingbot_init.py), not here:
+        # a checkpoint trained from LingBot-VLA keeps the field in its config.json and must reload where that
+        # folder is absent.
+        path = self.pretrained_lingbot_path
+        if path is None:
+            return
+        if not str(path).strip():
+            raise EvoSceneConfigError(
+                "`pretrained_lingbot_path` is empty; give the local folder of a LingBot-VLA checkpoint or null."
+            )
+        if self.pretrained_backbone_path and _same_path(path, self.pretrained_backbone_path):
+            raise EvoSceneConfigError(
+                f"`pretrained_backbone_path` and `pretrained_lingbot_path` both name {path!r}. The backbone path "
+                "gives the Qwen2.5-VL config and tokenizer LingBot-VLA was built on (its `tokenizer_path`, e.g. "
+                "Qwen/Qwen2.5-VL-3B-Instruct); the LingBot-VLA folder gives the weights."
+            )
+        if not self.pretrained_backbone_path and not self.tokenizer_name:
+            raise EvoSceneConfigError(
+                "`pretrained_lingbot_path` needs the tokenizer LingBot-VLA's language embedding was trained with: "
+                "set `pretrained_backbone_path` to its Qwen2.5-VL folder (LingBot-VLA's `tokenizer_path`), or "
+                "`tokenizer_name` explicitly."
+            )
+        if self.keypoints_per_view and self.keypoint_route in ("state", "both"):
+            raise EvoSceneConfigError(
+                f"`keypoint_route`={self.keypoint_route!r} widens the state token's input beyond the robot state, "
+                "which LingBot-VLA's state projection does not read; use keypoint_route=\"prefix\" or "
+                "keypoints_per_view=0 with `pretrained_lingbot_path`."
             )
 
     def _check_choice(self, name: str, allowed: tuple[str, ...]) -> None:
