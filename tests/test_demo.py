@@ -12,7 +12,7 @@ pytestmark = pytest.mark.slow
 def test_demo_pipeline_smallest(tmp_path):
     out = tmp_path / "demo"
     summary = demo.main([
-        "--out", str(out), "--task", "reach", "--episodes", "2", "--resolution", "64", "--steps", "2",
+        "--out", str(out), "--task", "reach", "--episodes", "5", "--resolution", "64", "--steps", "2",
         "--batch-size", "2", "--chunk-size", "8", "--n-action-steps", "8", "--eval-episodes", "1",
         "--policy-arg=--policy.image_size=56", "--policy-arg=--policy.vlm_num_layers=2",
         "--policy-arg=--policy.num_inference_steps=2",
@@ -38,5 +38,9 @@ def test_demo_pipeline_smallest(tmp_path):
     assert len(summary["action_from_reloaded_export"]) == 4
     pngs = [str(out / p) for p in art["figures"]]
     assert any(p.endswith("trajectory.png") for p in pngs) and any(p.endswith("scene_depth.png") for p in pngs)
+    assert any(p.endswith("scene_depth_probe.png") for p in pngs)
+    probe = json.loads((out / art["scene_depth_probe"]).read_text())
+    assert set(summary["scene_depth_probe_abs_rel"]) == set(probe["results"]) == {
+        "recurrent", "cold", "random_init", "mean_depth"}
     for p in pngs:
         assert open(p, "rb").read(8) == b"\x89PNG\r\n\x1a\n"

@@ -162,6 +162,8 @@ def parse_args(argv=None):
                    help="training-only loss hooks (Geometric Anchor rep/geo, Scene Predictor pred); --hooks alone: none")
     p.add_argument("--eval-episodes", type=int, default=50, help="episodes per evaluation (three evaluations)")
     p.add_argument("--eval-seed", type=int, default=10_000, help="eval seeds differ from the recording seeds")
+    p.add_argument("--probe-episodes", type=int, default=40,
+                   help="recorded episodes the s_p depth probe reads (the first ones; the last fifth of them are held out)")
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="lerobot-train preset")
     p.add_argument("--policy-arg", action="append", default=[], help="extra --policy.* override, repeatable")
@@ -235,10 +237,16 @@ def main(argv=None) -> dict:
     action = act_once(deploy, args)
     print(f"  action: {action}")
 
-    banner(6, total, "Diagnostics: decoded scene depth and an end-effector trajectory")
+    banner(6, total, "Diagnostics: scene depth read from s_p alone (a linear probe), the g_depth decode, and an "
+                     "end-effector trajectory")
     from lerobot_evoscene.tools.diagnostics import plot_trajectory, scene_depth_figure
+    from lerobot_evoscene.tools.scene_probe import probe_figure, scene_depth_probe
 
     figures = out / "figures"
+    probe = scene_depth_probe(ckpt, data_root, repo_id, max_episodes=args.probe_episodes)
+    probe_png = probe_figure(probe, figures / "scene_depth_probe.png")
+    probe.pop("_figure")
+    (out / "scene_depth_probe.json").write_text(json.dumps(probe, indent=2) + "\n")
     depth_png = scene_depth_figure(ckpt, data_root, repo_id, figures / "scene_depth.png")
     traj_png = plot_trajectory(deploy, args.task, args.resolution, args.eval_seed, figures / "trajectory.png",
                                randomized=args.randomized, msaa_samples=args.msaa_samples)
@@ -256,6 +264,7 @@ def main(argv=None) -> dict:
         "eval_episodes": trained["n_episodes"],
         "eval_seed": args.eval_seed,
         "action_from_reloaded_export": action,
+        "scene_depth_probe_abs_rel": {k: round(v["mean"]["abs_rel"], 4) for k, v in probe["results"].items()},
         "wall_time_s": round(time.time() - t0, 1),
         "artifacts": {
             "dataset": rel(data_root),
@@ -265,7 +274,8 @@ def main(argv=None) -> dict:
             "blind_eval_info": rel(out / "eval_blind" / "eval_info.json"),
             "untrained_eval_info": rel(out / "eval_untrained" / "eval_info.json"),
             "deployment_checkpoint": rel(deploy),
-            "figures": [rel(p) for p in (depth_png, traj_png) if p],
+            "scene_depth_probe": rel(out / "scene_depth_probe.json"),
+            "figures": [rel(p) for p in (probe_png, depth_png, traj_png) if p],
             "logs": rel(logs),
         },
     }

@@ -167,13 +167,15 @@ def scene_depth_figure(checkpoint: Path, dataset_root: Path, repo_id: str, out: 
         axes[0, j].imshow(rgb[j])
         axes[0, j].set_title(view)
         axes[1, j].imshow(predicted[j], cmap="magma_r", vmin=vmin, vmax=vmax)
-        axes[1, j].set_title("decoded from scene slots")
+        axes[1, j].set_title("g_depth decode", fontsize=9)
         im = axes[2, j].imshow(teacher[j], cmap="magma_r", vmin=vmin, vmax=vmax)
         axes[2, j].set_title("teacher depth")
         fig.colorbar(im, ax=axes[2, j], fraction=0.046, label="depth (m)")
     for a in axes.flat:
         a.axis("off")
-    fig.suptitle("Geometry decoded from the recurrent scene representation (view masked from the decoder)")
+    fig.suptitle("Depth decoded by g_depth (the geo head), which reads s_p, this view's obs slots and the other views'\n"
+                 "image tokens, with this view's image tokens masked; tools/scene_probe.py decodes from s_p alone",
+                 fontsize=9)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
