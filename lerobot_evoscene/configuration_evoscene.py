@@ -16,7 +16,7 @@ from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
 BACKBONE_FAMILIES = ("qwen2_5_vl",)
 PRIOR_MODES = ("recurrent", "cold")
-TRAIN_PRIOR_MODES = ("cold", "warm")
+TRAIN_PRIOR_MODES = ("cold", "warm", "stored")
 TIME_SAMPLINGS = ("uniform", "beta")
 DTYPES = ("float32", "bfloat16")
 KEYPOINT_ROUTES = ("prefix", "state", "both")
@@ -69,7 +69,9 @@ class EvoSceneConfig(PreTrainedConfig):
     # suffix (a stateless pi0.5-style baseline: no scene FM, so prior_mode must be "cold").
     scene_tokens: bool = True
     prior_mode: str = "recurrent"  # inference: "recurrent" writes ẑ^(k_K) back; "cold" = prior-off ablation
-    train_prior_mode: str = "cold"  # training: "cold" learned embeddings; "warm" deployed path on frame t-P
+    # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
+    # on in the previous pass over the data (lerobot_evoscene/scene_prior_store.py).
+    train_prior_mode: str = "cold"
     # Real-time chunking guidance (LeRobot's RTCConfig); lerobot-rollout's RTC engine sets it. None: off.
     rtc_config: RTCConfig | None = None
 
@@ -228,6 +230,11 @@ class EvoSceneConfig(PreTrainedConfig):
                     f"`scene_prefix`=false removes the scene slots, but {', '.join(wrong)} needs them; set "
                     "scene_tokens=false, prior_mode=\"cold\", train_prior_mode=\"cold\" and loss_hooks=[] with it."
                 )
+        if not self.scene_tokens and self.train_prior_mode != "cold":
+            raise EvoSceneConfigError(
+                f"`train_prior_mode`={self.train_prior_mode!r} carries the co-denoised scene tokens into the next "
+                "chunk, but `scene_tokens`=false has none; set train_prior_mode=\"cold\" with it."
+            )
         if not self.scene_tokens and self.prior_mode == "recurrent":
             raise EvoSceneConfigError(
                 "`scene_tokens`=false leaves nothing to write back as a prior; set prior_mode=\"cold\" with it."

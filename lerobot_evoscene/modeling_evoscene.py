@@ -17,10 +17,11 @@ from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConf
 from lerobot_evoscene.model.augmentation import random_shift, shift_offsets
 from lerobot_evoscene.model.evoscene_model import EvoSceneModel
 from lerobot_evoscene.model.flow_matching import interpolate, time_from_uniform, velocity_target
-from lerobot_evoscene.model.inputs import ModelInputs, parse_batch
+from lerobot_evoscene.model.inputs import EvoSceneInputError, ModelInputs, parse_batch
 from lerobot_evoscene.model.lingbot_init import LingbotInitReport, init_from_lingbot, lingbot_checkpoint_files
 from lerobot_evoscene.model.scene_prefix import standardize
 from lerobot_evoscene.model.training_noise import SampleNoise
+from lerobot_evoscene.scene_prior_store import STORE_FILE, ScenePriorStore
 from lerobot_evoscene.scene_state import RecurrentSceneState
 import lerobot_evoscene.processor_evoscene  # noqa: F401  registers the tokenizer step for checkpoint reloads
 from lerobot_evoscene.model.tokenizer import (
@@ -74,6 +75,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         self.lingbot_init_report: LingbotInitReport | None = (init_from_lingbot(self, lingbot_files)
                                                               if lingbot_files else None)
         self._train_noise = SampleNoise(torch.initial_seed())
+        self._prior_store = ScenePriorStore()
         self._scene_state = RecurrentSceneState(config.key_frame_offsets, config.chunk_size, config.n_action_steps)
         self.init_rtc_processor()
         self.reset()
@@ -206,11 +208,26 @@ class EvoScenePolicy(PreTrainedPolicy):
         return self._queue.popleft()
 
     # --- training ----------------------------------------------------------------------------------
-    def _training_prior(self, inp: ModelInputs, batch: dict | None = None) -> Tensor:
+    def _frame_keys(self, batch: dict | None, b: int) -> tuple[Tensor, Tensor]:
+        """(B,) global frame and episode indices of the rows; the stored prior is kept under them."""
+        index, episode = (batch or {}).get("index"), (batch or {}).get("episode_index")
+        if not (torch.is_tensor(index) and torch.is_tensor(episode) and index.numel() == episode.numel() == b):
+            raise EvoSceneInputError(
+                "train_prior_mode=\"stored\" keys each row's prior by its dataset `index` and `episode_index`, "
+                "which this batch lacks; train on a LeRobotDataset (its items carry both) or use another "
+                "train_prior_mode."
+            )
+        return index.reshape(-1), episode.reshape(-1)
+
+    def _training_prior(self, inp: ModelInputs, batch: dict | None = None) -> tuple[Tensor, dict]:
         b = inp.batch_size
         cold = self.model.first_chunk_prior(b)
+        if self.config.train_prior_mode == "stored":
+            index, episode = self._frame_keys(batch, b)
+            prior, hit = self._prior_store.lookup(index, episode, self.config.warm_prior_period, cold)
+            return prior, {"stored_prior": hit.float().mean().item()}
         if self.config.train_prior_mode != "warm" or inp.prev_images is None:
-            return cold
+            return cold, {}
         # Warm prior: run the deployed path (no grad) on frame t-P; the first chunk of an episode stays cold.
         prev = ModelInputs(images=inp.prev_images, state=inp.prev_state, lang_tokens=inp.lang_tokens,
                            lang_mask=inp.lang_mask)
@@ -219,12 +236,12 @@ class EvoScenePolicy(PreTrainedPolicy):
         with torch.no_grad():
             _, scene = self._sample(prev, cold, noise=(a_noise, z_noise))
         warm = scene[:, self._scene_state.key_frame_index(self.config.n_action_steps)]
-        return torch.where(inp.prev_is_pad[:, None, None], cold, warm)
+        return torch.where(inp.prev_is_pad[:, None, None], cold, warm), {}
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         cfg = self.config
         inp = self._inputs(batch, training=True)
-        prior = self._training_prior(inp, batch)
+        prior, prior_logs = self._training_prior(inp, batch)
         b, device = inp.batch_size, inp.state.device
         pad = cfg.random_shift_px
         u, a_noise, z_noise, shift = self._draw_training_noise(batch, b, device, self.model.num_scene_frames,
@@ -265,7 +282,11 @@ class EvoScenePolicy(PreTrainedPolicy):
         else:
             scene_fm = torch.zeros_like(act_fm)
         per_sample = act_fm + cfg.lambda_scene_fm * scene_fm
-        logs = {"act_fm": act_fm.mean().item(), "scene_fm": scene_fm.mean().item()}
+        logs = {"act_fm": act_fm.mean().item(), "scene_fm": scene_fm.mean().item(), **prior_logs}
+        if cfg.train_prior_mode == "stored" and self.training:
+            # What this chunk hands on after P actions: its scene target at that key frame.
+            self._prior_store.write(*self._frame_keys(batch, b),
+                                    z0[:, self._scene_state.key_frame_index(cfg.warm_prior_period)])
 
         if ctx is not None:
             ctx.tau, ctx.scene_target, ctx.scene_velocity, ctx.action_velocity = tau, z0, v_z, v_a
@@ -294,6 +315,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         super()._save_pretrained(save_directory, state_dict=state_dict)
         if self.training:  # a training checkpoint (lerobot-train saves in train mode; exports are in eval mode)
             save_file(self._train_noise.state_dict(), str(Path(save_directory) / TRAIN_NOISE_FILE))
+            if self.config.train_prior_mode == "stored":
+                save_file(self._prior_store.state_dict(), str(Path(save_directory) / STORE_FILE))
         # The tokenizer travels with the checkpoint so the folder is self-contained.
         name = resolve_tokenizer_name(self.config.tokenizer_name, self.config.pretrained_backbone_path)
         try:
@@ -332,4 +355,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         noise_file = Path(model_file).parent / TRAIN_NOISE_FILE
         if noise_file.is_file():
             model._train_noise.load_state_dict(load_file(str(noise_file)))
+        store_file = Path(model_file).parent / STORE_FILE
+        if store_file.is_file() and model.config.train_prior_mode == "stored":
+            model._prior_store.load_state_dict(load_file(str(store_file)))
         return model
