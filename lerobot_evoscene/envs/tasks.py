@@ -53,6 +53,9 @@ def sample_xy(rng: np.random.Generator, center, half: float, avoid=(), min_dist:
 class Task:
     name: str = ""
     instruction: str = ""
+    # Success rate of guessing: the best policy that does not know the episode's hidden fact (which side,
+    # colour or place) succeeds this often. 0 where placements are random and only the cameras tell them.
+    chance: float = 0.0
     max_episode_steps: int = 80
     block_gripper: bool = False
     gripper_extra_height: float = 0.2
@@ -162,6 +165,7 @@ class CueGoalTask(Task):
     """
 
     name = "cue_goal"
+    chance = 0.5  # either pad
     instruction = "remember the colour of the lamp, then put the yellow block on the pad of that colour"
     max_episode_steps = 70
     cue_steps = 8  # 0.32 s at 25 Hz: gone before the block is lifted
@@ -306,6 +310,7 @@ class RememberSideTask(MemoryTask):
     """
 
     name = "remember_side"
+    chance = 0.5
     instruction = "remember the lamp: red means the left pad, blue the right pad; then touch that pad"
     lamp_pos = CueGoalTask.lamp_pos
     pad_xy = {"left": GRIP_START_XY + [0.04, 0.17], "right": GRIP_START_XY + [0.04, -0.17]}
@@ -351,6 +356,7 @@ class OccludedReachTask(MemoryTask):
     """
 
     name = "occluded_reach"
+    chance = 0.14  # the bound in the docstring
     instruction = "remember where the green marker is, then touch the cover right above it"
     cover_offset = np.array([0.02, 0.0])  # cover centre from the gripper's start, clean setting
     cover_jitter = Ranges(0.0, 0.03)
@@ -392,6 +398,7 @@ class RememberColorTask(MemoryTask):
     """
 
     name = "remember_color"
+    chance = 1 / 3
     instruction = "remember the colour of the cube, then touch the cube of that colour"
     colors = {"red": RED, "green": GREEN, "blue": BLUE}
     cue_xy = (1.50, 0.75)

@@ -1,0 +1,317 @@
+"""What each part of EvoScene buys, against LeRobot's ACT and Diffusion Policy: one cell per (task, row, seed).
+
+    python benchmarks/evidence.py --out runs/evidence --tasks reach_rand,push_clean,remember_side \
+        --rows lingbot_vla,baseline,rep_pred,geo,prior,act,diffusion --seeds 0,1 \
+        --episodes 400 --steps 3000 --eval-episodes 50
+    python benchmarks/evidence.py --out runs/evidence --report        # tables from the cells written so far
+
+Every cell trains with LeRobot's own `lerobot-train` on the same recording of its task (recorded once per
+task, teacher data included) and step budget, then runs `lerobot-eval` twice side by side on the same
+evaluation seeds: as trained and with every view dropped (`--env.view_dropout=1.0`). It writes
+`<out>/<task>/<row>/seed<k>/cell.json`; a cell whose JSON exists is skipped and a trained checkpoint is not
+trained again, so a stopped run resumes cell by cell. `--report` writes `<out>/report.json` with Wilson
+intervals, the chance level and paired differences against the baseline row on the same episodes.
+
+Rows (ROWS below): the paper's ladder from the ablation presets, `prior` (the `geo` checkpoint evaluated with the
+recurrent prior on, never trained again), and LeRobot's ACT and Diffusion Policy from scratch (no download:
+`pretrained_backbone_weights=null`), sized for this CPU; each cell records its measured step time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+from train_log import LOG  # noqa: E402
+
+BIN = Path(sys.executable).parent
+CONFIGS = REPO / "policy_configs"
+ENV = {"HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "WANDB_MODE": "disabled",
+       "OMP_WAIT_POLICY": "PASSIVE"}
+CHUNK, EXECUTED = 16, 4  # every row: 16-step chunks, 4 executed per call (episodes are 17-60 steps)
+
+
+@dataclass(frozen=True)
+class Row:
+    """How a row's checkpoint is made (`preset` or `policy_type`) or reused (`eval_of`), and evaluated."""
+
+    preset: str | None = None  # an EvoScene preset under policy_configs/
+    policy_type: str | None = None  # a LeRobot policy, built from its own defaults plus `train_args`
+    train_args: tuple[str, ...] = ()
+    eval_of: str | None = None  # evaluate this row's checkpoint instead of training
+    eval_args: tuple[str, ...] = ()
+    note: str = ""
+
+
+ROWS: dict[str, Row] = {
+    "lingbot_vla": Row(preset="ablation_lingbot_vla.json", note="no scene prefix: a plain pi0.5-style VLA"),
+    "baseline": Row(preset="ablation_baseline.json", note="scene prefix, no training-only heads, prior off"),
+    "rep_pred": Row(preset="ablation_rep_pred.json", note="+ L_rep and L_pred"),
+    "geo": Row(preset="ablation_rep_pred_geo.json", note="+ L_geo (rep, pred, geo)"),
+    "prior": Row(eval_of="geo", eval_args=("--policy.prior_mode=recurrent",),
+                 note="the geo checkpoint with the recurrent prior on at inference"),
+    "full": Row(preset="ablation_full.json", train_args=("--policy.train_prior_mode=warm",),
+                note="rep, pred, geo, recurrent prior, carried (warm) training prior"),
+    "act": Row(policy_type="act", train_args=(
+        "--policy.pretrained_backbone_weights=null", f"--policy.chunk_size={CHUNK}",
+        f"--policy.n_action_steps={EXECUTED}", "--policy.dim_model=256", "--policy.n_encoder_layers=2",
+        "--policy.dim_feedforward=1024"), note="LeRobot ACT, random-init ResNet-18"),
+    "diffusion": Row(policy_type="diffusion", train_args=(
+        "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",
+        "--policy.down_dims=[64,128,256]", "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=10",
+        "--policy.crop_shape=[84,84]", f"--policy.horizon={CHUNK}", f"--policy.n_action_steps={EXECUTED}"),
+        note="LeRobot Diffusion Policy, random-init ResNet-18 with GroupNorm, 10-step DDIM"),
+}
+
+
+@dataclass(frozen=True)
+class Cell:
+    task: str  # a suite task
+    randomized: bool
+
+
+TASKS: dict[str, Cell] = {
+    "reach_rand": Cell("reach", True),
+    "push_clean": Cell("push", False),
+    "pick_place_clean": Cell("pick_place", False),
+    "remember_side": Cell("remember_side", True),
+    "occluded_reach": Cell("occluded_reach", True),
+}
+
+
+@dataclass
+class Settings:
+    out: Path
+    episodes: int = 400
+    steps: int = 3000
+    batch_size: int = 8
+    eval_episodes: int = 50
+    eval_seed: int = 5000
+    extra_train_args: list[str] = field(default_factory=list)
+
+
+def run(cmd: list, log: Path) -> float:
+    print("  $ " + " ".join(str(c) for c in cmd), flush=True)
+    t0 = time.time()
+    with open(log, "w") as f:
+        f.write("$ " + " ".join(str(c) for c in cmd) + "\n")
+        f.flush()
+        r = subprocess.run([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **ENV})
+    if r.returncode:
+        raise SystemExit(f"{cmd[0]} failed (exit {r.returncode}); see {log}:\n{log.read_text()[-3000:]}")
+    return time.time() - t0
+
+
+def record(s: Settings, name: str) -> Path:
+    """The task's one recording (teacher data on: the heads of some rows need it), shared by every row."""
+    cell = TASKS[name]
+    root = s.out / "data" / name
+    if not (root / "meta" / "info.json").is_file():
+        root.parent.mkdir(parents=True, exist_ok=True)
+        run([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={root}", f"--repo-id=local/{name}",
+             f"--task={cell.task}", f"--episodes={s.episodes}", "--overwrite",
+             *(["--randomized"] if cell.randomized else [])], s.out / "data" / f"{name}.log")
+    return root
+
+
+def train_args(s: Settings, row: Row, data: Path, name: str, seed: int, out: Path) -> list:
+    args = [f"--dataset.repo_id=local/{name}", f"--dataset.root={data}", f"--output_dir={out}", f"--steps={s.steps}",
+            f"--batch_size={s.batch_size}", f"--save_freq={s.steps}", f"--seed={seed}", "--wandb.enable=false"]
+    if row.preset:
+        args = [f"--config_path={CONFIGS / row.preset}", *args, f"--policy.chunk_size={CHUNK}",
+                f"--policy.n_action_steps={EXECUTED}"]
+    else:
+        args = [f"--policy.type={row.policy_type}", "--policy.device=cpu", "--policy.push_to_hub=false",
+                "--num_workers=1", *args]
+    return [*args, *row.train_args, *s.extra_train_args]
+
+
+def prepare_teachers(row: Row, cmd_args: list, data: Path, name: str) -> None:
+    """Teacher targets of the row's heads, computed once per recording (the training-only heads read them)."""
+    if not row.preset:
+        return
+    import draccus
+    from lerobot.configs.train import TrainPipelineConfig
+
+    keep = [str(a) for a in cmd_args if not str(a).startswith(("--config_path", "--output_dir"))]
+    p = draccus.parse(TrainPipelineConfig, config_path=str(CONFIGS / row.preset), args=keep).policy
+    if getattr(p, "loss_hooks", None):
+        from lerobot_evoscene.data.precompute_teachers import precompute_teachers
+        from lerobot_evoscene.teachers.cache import default_cache_path
+
+        if Path(p.teacher_cache or default_cache_path(data, p.teacher)).is_file():
+            return  # every row uses the tiny sizes, so one file serves them all
+
+        precompute_teachers(data, f"local/{name}", teacher=p.teacher, image_size=p.image_size,
+                            template_bank_size=p.template_bank_size, scene_decoder_tokens=p.scene_decoder_tokens,
+                            teacher_model_path=p.teacher_model_path, output=p.teacher_cache)
+
+
+def eval_command(s: Settings, cell: Cell, policy: Path, out: Path, dropout: float, extra: tuple[str, ...]) -> list:
+    return [BIN / "lerobot-eval", f"--policy.path={policy}", *extra, "--env.type=evoscene_fetch",
+            f"--env.task={cell.task}", f"--env.randomized={str(cell.randomized).lower()}",
+            f"--env.view_dropout={dropout}", f"--eval.n_episodes={s.eval_episodes}",
+            f"--eval.batch_size={min(10, s.eval_episodes)}", "--eval.use_async_envs=false", "--policy.device=cpu",
+            f"--seed={s.eval_seed}", f"--output_dir={out}"]
+
+
+def checkpoint_params(ckpt: Path) -> int:
+    from safetensors import safe_open
+
+    with safe_open(str(ckpt / "model.safetensors"), framework="pt") as f:
+        return sum(math.prod(f.get_slice(k).get_shape()) for k in f.keys())
+
+
+def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
+    from lerobot_evoscene.envs.tasks import make_task
+    from lerobot_evoscene.tools.demo import run_side_by_side
+
+    cell, row = TASKS[name], ROWS[row_name]
+    folder = s.out / name / row_name / f"seed{seed}"
+    result_file = folder / "cell.json"
+    if result_file.is_file():
+        print(f"[{name} / {row_name} / seed {seed}] done before, kept", flush=True)
+        return json.loads(result_file.read_text())
+    print(f"[{name} / {row_name} / seed {seed}]", flush=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    data = record(s, name)
+    trained_by = row.eval_of or row_name
+    train_dir = s.out / name / trained_by / f"seed{seed}" / "train"
+    ckpt = train_dir / "checkpoints" / "last" / "pretrained_model"
+    timing = train_dir.parent / "train.json"
+    if not timing.is_file():
+        if row.eval_of:
+            raise SystemExit(f"row {row_name!r} evaluates the {row.eval_of!r} checkpoint: run that row first "
+                             f"(put it before {row_name!r} in --rows).")
+        if train_dir.exists():  # an interrupted run: lerobot-train refuses an existing folder without --resume
+            import shutil
+
+            shutil.rmtree(train_dir)
+        args = train_args(s, ROWS[trained_by], data, name, seed, train_dir)
+        prepare_teachers(ROWS[trained_by], args, data, name)
+        wall = run([BIN / "lerobot-train", *args], train_dir.parent / "train.log")
+        windows = [(float(u), float(d)) for u, d in LOG.findall((train_dir.parent / "train.log").read_text())][1:]
+        timing.write_text(json.dumps({
+            "train_wall_s": round(wall, 1), "command": "lerobot-train " + " ".join(str(a) for a in args),
+            "updt_s": round(statistics.mean(u for u, _ in windows), 4) if windows else None,
+            "data_s": round(statistics.mean(d for _, d in windows), 4) if windows else None,
+            "params": checkpoint_params(ckpt)}, indent=2))
+    train = json.loads(timing.read_text())
+    runs = {"trained": 0.0, "blind": 1.0}
+    todo = {k: (eval_command(s, cell, ckpt, folder / f"eval_{k}", d, row.eval_args), folder / f"eval_{k}.log")
+            for k, d in runs.items() if not (folder / f"eval_{k}" / "eval_info.json").is_file()}
+    if todo:
+        run_side_by_side(todo, env=ENV)
+    evals = {}
+    for k in runs:
+        info = json.loads((folder / f"eval_{k}" / "eval_info.json").read_text())
+        successes = [bool(x) for x in info["per_task"][0]["metrics"]["successes"]]
+        evals[k] = {"successes": successes, "n": len(successes), "pc_success": info["overall"]["pc_success"]}
+    result = {"task": name, "suite_task": cell.task, "randomized": cell.randomized, "row": row_name,
+              "row_note": row.note, "seed": seed, "steps": s.steps, "batch_size": s.batch_size,
+              "episodes_recorded": s.episodes, "eval_seed": s.eval_seed, "chance": make_task(cell.task).chance,
+              "trained_by": trained_by, "eval_args": list(row.eval_args), "train": train, "eval": evals}
+    result_file.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"  trained {evals['trained']['pc_success']:.0f}%  every view dropped {evals['blind']['pc_success']:.0f}%"
+          f"  ({evals['trained']['n']} episodes; training {train['train_wall_s'] / 60:.1f} min)", flush=True)
+    return result
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """Two-sided exact sign test over the episodes where the two rows differ."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    k = min(wins, losses)
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
+
+
+def report(out: Path, baseline: str = "baseline") -> dict:
+    from lerobot_evoscene.tools.success_stats import wilson_interval
+
+    cells = [json.loads(f.read_text()) for f in sorted(out.glob("*/*/seed*/cell.json"))]
+    rows = []
+    for c in cells:
+        t = c["eval"]["trained"]
+        k = sum(t["successes"])
+        lo, hi = wilson_interval(k, t["n"])
+        entry = {"task": c["task"], "row": c["row"], "seed": c["seed"], "success_pc": round(100 * k / t["n"], 1),
+                 "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)], "n": t["n"],
+                 "blind_pc": c["eval"]["blind"]["pc_success"], "chance_pc": round(100 * c["chance"], 1),
+                 "train_min": round(c["train"]["train_wall_s"] / 60, 1), "updt_s": c["train"]["updt_s"],
+                 "params": c["train"]["params"]}
+        base = next((b for b in cells if b["task"] == c["task"] and b["seed"] == c["seed"] and b["row"] == baseline
+                     and b["eval_seed"] == c["eval_seed"]), None)
+        if base is not None and c["row"] != baseline and base["eval"]["trained"]["n"] == t["n"]:
+            pairs = list(zip(t["successes"], base["eval"]["trained"]["successes"], strict=True))
+            wins = sum(a and not b for a, b in pairs)
+            losses = sum(b and not a for a, b in pairs)
+            entry["vs_baseline"] = {"diff_pc": round(100 * (wins - losses) / len(pairs), 1), "won": wins,
+                                    "lost": losses, "sign_test_p": round(sign_test_p(wins, losses), 4)}
+        rows.append(entry)
+    result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows
+                                                          if not ROWS[r["row"]].eval_of), 1)}
+    (out / "report.json").write_text(json.dumps(result, indent=2) + "\n")
+    print("| task | row | seed | success (95% Wilson) | every view dropped | chance | vs baseline (won/lost, p) "
+          "| training | step |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        vs = r.get("vs_baseline")
+        vs_s = f"{vs['diff_pc']:+.0f} pts ({vs['won']}/{vs['lost']}, p={vs['sign_test_p']:.2f})" if vs else "-"
+        step = f"{r['updt_s']:.2f} s" if r["updt_s"] else "-"
+        print(f"| {r['task']} | {r['row']} | {r['seed']} | {r['success_pc']:.0f}% ({r['wilson_95_pc'][0]:.0f}-"
+              f"{r['wilson_95_pc'][1]:.0f}) | {r['blind_pc']:.0f}% | {r['chance_pc']:.0f}% | {vs_s} | "
+              f"{r['train_min']:.1f} min | {step} |")
+    print(f"total training: {result['total_train_min']:.1f} min")
+    return result
+
+
+def parse_list(text: str, known: dict, what: str) -> list[str]:
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    unknown = [x for x in names if x not in known]
+    if unknown or not names:
+        raise SystemExit(f"unknown {what} {unknown or text!r}; choose from {list(known)}")
+    return names
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--tasks", default="reach_rand", help=f"comma-separated, from {list(TASKS)}")
+    p.add_argument("--rows", default="baseline,geo,prior,act,diffusion", help=f"comma-separated, from {list(ROWS)}")
+    p.add_argument("--seeds", default="0,1")
+    p.add_argument("--episodes", type=int, default=400, help="recorded demonstrations per task")
+    p.add_argument("--steps", type=int, default=3000, help="lerobot-train steps of every cell")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--eval-seed", type=int, default=5000)
+    p.add_argument("--train-arg", action="append", default=[], help="extra lerobot-train argument for every cell")
+    p.add_argument("--report", action="store_true", help="only write the tables of the cells done so far")
+    a = p.parse_args(argv)
+    out = a.out.resolve()
+    if a.report:
+        report(out)
+        return
+    tasks, rows = parse_list(a.tasks, TASKS, "tasks"), parse_list(a.rows, ROWS, "rows")
+    seeds = [int(x) for x in a.seeds.split(",")]
+    s = Settings(out, a.episodes, a.steps, a.batch_size, a.eval_episodes, a.eval_seed, a.train_arg)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in tasks:
+        for seed in seeds:
+            for row in rows:
+                run_cell(s, name, row, seed)
+    report(out)
+
+
+if __name__ == "__main__":
+    main()

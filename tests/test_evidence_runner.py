@@ -1,0 +1,77 @@
+"""benchmarks/evidence.py: rows are the paper's presets and LeRobot's peers, cells resume, reports pair episodes."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+import evidence  # noqa: E402
+
+
+def test_sign_test_is_exact_and_two_sided():
+    assert evidence.sign_test_p(0, 0) == 1.0
+    assert evidence.sign_test_p(5, 0) == pytest.approx(2 / 32)
+    assert evidence.sign_test_p(3, 3) == 1.0
+    assert evidence.sign_test_p(1, 9) == evidence.sign_test_p(9, 1) == pytest.approx(2 * 11 / 1024)
+
+
+def test_rows_name_real_presets_and_the_prior_row_reuses_a_trained_one():
+    for name, row in evidence.ROWS.items():
+        assert (row.preset is not None) + (row.policy_type is not None) + (row.eval_of is not None) == 1, name
+        if row.preset:
+            assert (evidence.CONFIGS / row.preset).is_file(), name
+        if row.eval_of:
+            assert evidence.ROWS[row.eval_of].preset, name  # evaluates a checkpoint another row trains
+    assert "--policy.pretrained_backbone_weights=null" in evidence.ROWS["act"].train_args  # nothing downloads
+    assert "--policy.pretrained_backbone_weights=null" in evidence.ROWS["diffusion"].train_args
+
+
+def _cell(out: Path, row: str, successes: list[bool], seed: int = 0):
+    folder = out / "reach_rand" / row / f"seed{seed}"
+    folder.mkdir(parents=True)
+    n = len(successes)
+    (folder / "cell.json").write_text(json.dumps({
+        "task": "reach_rand", "row": row, "seed": seed, "eval_seed": 5000, "chance": 0.0,
+        "train": {"train_wall_s": 60.0, "updt_s": 0.5, "params": 10},
+        "eval": {"trained": {"successes": successes, "n": n, "pc_success": 100 * sum(successes) / n},
+                 "blind": {"successes": [False] * n, "n": n, "pc_success": 0.0}}}))
+
+
+def test_report_pairs_each_row_with_the_baseline_on_the_same_episodes(tmp_path):
+    _cell(tmp_path, "baseline", [True, False, False, True])
+    _cell(tmp_path, "geo", [True, True, True, False])
+    _cell(tmp_path, "prior", [True, True, True, True])
+    r = evidence.report(tmp_path)
+    by_row = {c["row"]: c for c in r["cells"]}
+    assert "vs_baseline" not in by_row["baseline"]
+    assert by_row["geo"]["vs_baseline"] == {"diff_pc": 25.0, "won": 2, "lost": 1, "sign_test_p": 1.0}
+    assert by_row["prior"]["vs_baseline"]["won"] == 2 and by_row["prior"]["vs_baseline"]["lost"] == 0
+    assert r["total_train_min"] == 2.0  # the prior row trains nothing
+    assert json.loads((tmp_path / "report.json").read_text()) == r
+
+
+@pytest.mark.slow
+def test_one_tiny_cell_end_to_end_through_lerobot_train_and_eval(tmp_path):
+    out = tmp_path / "evidence"
+    args = ["--out", str(out), "--tasks", "reach_rand", "--rows", "baseline,act", "--seeds", "0", "--episodes", "2",
+            "--steps", "2", "--batch-size", "2", "--eval-episodes", "2"]
+    evidence.main(args)
+    for row in ("baseline", "act"):
+        cell = json.loads((out / "reach_rand" / row / "seed0" / "cell.json").read_text())
+        assert cell["eval"]["trained"]["n"] == cell["eval"]["blind"]["n"] == 2
+        assert cell["train"]["command"].startswith("lerobot-train ") and cell["train"]["params"] > 0
+        assert cell["chance"] == 0.0
+        blind_log = (out / "reach_rand" / row / "seed0" / "eval_blind.log").read_text().splitlines()[0]
+        assert "lerobot-eval" in blind_log and "--env.view_dropout=1.0" in blind_log
+    act = json.loads((out / "reach_rand" / "act" / "seed0" / "cell.json").read_text())
+    assert "--policy.type=act" in act["train"]["command"]
+    report = json.loads((out / "report.json").read_text())
+    assert {c["row"] for c in report["cells"]} == {"baseline", "act"}
+    assert "vs_baseline" in next(c for c in report["cells"] if c["row"] == "act")
+    mtime = (out / "reach_rand" / "act" / "seed0" / "cell.json").stat().st_mtime
+    evidence.main(args)  # resumes: every cell is done, nothing runs again
+    assert (out / "reach_rand" / "act" / "seed0" / "cell.json").stat().st_mtime == mtime
