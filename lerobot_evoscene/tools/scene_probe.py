@@ -201,29 +201,34 @@ def scene_depth_probe(checkpoint: Path, dataset_root: Path, repo_id: str, held_o
         "train_frames": int((~is_test).sum()), "held_out_frames": int(is_test.sum()),
         "decoder": "ridge regression on frozen s_p (prior slots' final VLM states), nothing else",
         "results": results, "wall_time_s": round(time.time() - t0, 1),
-        "_figure": {"truth": y[is_test][0], "predictions": {k: v[0] for k, v in predictions.items()}},
+        "_figure": {"truth": y[is_test], "predictions": predictions},
     }
 
 
 def probe_figure(result: dict, out: Path) -> Path:
-    """First held-out frame: each view's teacher depth beside the probe's decode from s_p, labelled."""
+    """The held-out frame farthest from the mean depth (where the scene is least like the average one): each
+    view's teacher depth beside the probe's decode from each condition's s_p, labelled."""
     from lerobot_evoscene.tools.diagnostics import _pyplot
 
     plt = _pyplot()
     fig_data, views, g = result["_figure"], result["views"], result["grid"]
-    rows = [("teacher depth", fig_data["truth"]),
-            ("linear probe on s_p (recurrent prior)", fig_data["predictions"]["recurrent"]),
-            ("same probe, random-init s_p", fig_data["predictions"]["random_init"])]
-    fig, axes = plt.subplots(len(rows), len(views), figsize=(3 * len(views), 3 * len(rows)), squeeze=False)
+    truth, preds = fig_data["truth"], fig_data["predictions"]
+    frame = int(np.argmax(np.abs(preds["mean_depth"] - truth).mean(axis=(1, 2))))
+    rows = [("teacher depth", truth[frame]),
+            ("probe on s_p, recurrent prior", preds["recurrent"][frame]),
+            ("probe on s_p, cold prior", preds["cold"][frame]),
+            ("probe on random-init s_p", preds["random_init"][frame]),
+            ("mean depth (no features)", preds["mean_depth"][frame])]
+    fig, axes = plt.subplots(len(rows), len(views), figsize=(3 * len(views), 2.8 * len(rows)), squeeze=False)
     for j, view in enumerate(views):
-        truth = np.exp(fig_data["truth"][j])
-        vmin, vmax = float(np.percentile(truth, 1)), float(np.percentile(truth, 85))
+        t = np.exp(truth[frame][j])
+        vmin, vmax = float(np.percentile(t, 1)), float(np.percentile(t, 85))
         for r, (label, maps) in enumerate(rows):
             im = axes[r, j].imshow(np.exp(maps[j]).reshape(g, g), cmap="magma_r", vmin=vmin, vmax=vmax)
             axes[r, j].set_title(f"{view}: {label}", fontsize=8)
             axes[r, j].axis("off")
         fig.colorbar(im, ax=axes[-1, j], fraction=0.046, label="depth (m)")
-    fig.suptitle("Scene depth decoded from s_p alone (held-out episode)")
+    fig.suptitle("Scene depth decoded from s_p alone by a linear probe (held-out frame)")
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
