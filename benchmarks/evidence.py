@@ -69,7 +69,8 @@ ROWS: dict[str, Row] = {
     "diffusion": Row(policy_type="diffusion", train_args=(
         "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",
         "--policy.down_dims=[64,128,256]", "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=10",
-        "--policy.crop_shape=[84,84]", f"--policy.horizon={CHUNK}", f"--policy.n_action_steps={EXECUTED}"),
+        "--policy.crop_shape=[84,84]", "--policy.use_separate_rgb_encoder_per_camera=false",
+        f"--policy.horizon={CHUNK}", f"--policy.n_action_steps={EXECUTED}"),
         note="LeRobot Diffusion Policy, random-init ResNet-18 with GroupNorm, 10-step DDIM"),
 }
 

@@ -1,0 +1,26 @@
+"""benchmarks/cost_table.py measures every row it names with the peers' evidence-runner sizes."""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+import cost_table  # noqa: E402
+
+
+def test_peer_sizes_come_from_the_evidence_rows():
+    act = cost_table.build("act")
+    assert act.config.pretrained_backbone_weights is None and act.config.chunk_size == cost_table.CHUNK
+    assert act.config.dim_model == 256
+    diffusion = cost_table.build("diffusion")
+    assert tuple(diffusion.config.down_dims) == (64, 128, 256) and diffusion.config.crop_shape == (84, 84)
+    assert diffusion.config.noise_scheduler_type == "DDIM" and diffusion.config.num_inference_steps == 10
+
+
+@pytest.mark.parametrize("row", ["evoscene", "evoscene_no_prefix"])
+def test_a_row_reports_every_column(row):
+    r = cost_table.measure_row(row, repeats=1)
+    assert r["params"] > 0 and r["chunk_ms_batch1"] > 0 and r["train_step_s_batch8"] > 0
+    assert 0 < r["deploy_ckpt_mib"] <= r["train_ckpt_mib"]
+    assert r["peak_rss_mib_training"] >= r["peak_rss_mib_inference"] > 0
