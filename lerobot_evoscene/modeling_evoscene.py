@@ -33,6 +33,13 @@ from lerobot_evoscene.model.tokenizer import (
 
 logger = logging.getLogger(__name__)
 
+
+def prior_mismatch(s_p: Tensor, prior: Tensor) -> Tensor:
+    """(B,) how far this chunk's observation moved the scene from the prior it started from: the mean squared
+    difference between the standardized s_p and the (standardized) written-back prior. 0: the observation
+    agreed with what the previous chunk predicted; about 2: unrelated scenes."""
+    return ((standardize(s_p.float()) - prior.float()) ** 2).mean(dim=(1, 2))
+
 TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
 # The training-noise counter travels with training checkpoints, so a resumed run draws what an uninterrupted
 # one would (see model/training_noise.py).
@@ -105,6 +112,8 @@ class EvoScenePolicy(PreTrainedPolicy):
     def reset(self):
         """Start of an episode: clear the action queue and the recurrent prior of every batch row."""
         self._queue: deque[Tensor] = deque()
+        # The last chunk's `prior_mismatch` (B,) (None on a cold start) and the executed count it settled.
+        self.last_chunk_info: dict = {"prior_mismatch": None, "executed_steps": None}
         self._scene_state.reset()
 
     @property
@@ -147,14 +156,14 @@ class EvoScenePolicy(PreTrainedPolicy):
         return (u, *draws) if shift_views else (u, *draws, None)
 
     def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False,
-                action_guidance=None):
+                action_guidance=None, with_prefix: bool = False):
         b, device = inp.batch_size, inp.state.device
         a_noise, z_noise = noise if noise is not None else self._noise(b, device)
-        actions, scene, _ = self.model.sample(
+        actions, scene, prefix = self.model.sample(
             inp.images, inp.lang_tokens, inp.lang_mask, prior, inp.state, a_noise, z_noise,
             recompute_prefix=recompute_prefix, action_guidance=action_guidance,
         )
-        return actions, scene
+        return (actions, scene, prefix) if with_prefix else (actions, scene)
 
     def _rtc_guidance(self, prev_chunk_left_over, inference_delay, execution_horizon):
         if self.rtc_processor is None or not self.config.rtc_config.enabled or prev_chunk_left_over is None:
@@ -193,8 +202,13 @@ class EvoScenePolicy(PreTrainedPolicy):
         recurrent = self.config.prior_mode == "recurrent"
         prior = ticket.prior if recurrent and ticket.prior is not None else \
             self.model.first_chunk_prior(inp.batch_size)
-        actions, scene = self._sample(inp, prior, noise, action_guidance=guidance)
+        actions, scene, prefix = self._sample(inp, prior, noise, action_guidance=guidance, with_prefix=True)
         self._scene_state.commit(ticket, scene if recurrent else None, actions)
+        carried = recurrent and ticket.prior is not None
+        self.last_chunk_info = {"prior_mismatch": prior_mismatch(prefix.s_p, prior) if carried else None,
+                                "executed_steps": ticket.executed_steps}
+        if carried:
+            logger.debug("prior mismatch per row: %s", self.last_chunk_info["prior_mismatch"].tolist())
         return actions
 
     @torch.no_grad()

@@ -192,3 +192,23 @@ def test_torch_compiled_predict_action_chunk_keeps_the_contract():
         torch.testing.assert_close(compiled(obs(q, seed), noise=noise, **kw),
                                    p.predict_action_chunk(obs(p, seed), noise=noise, **kw))
     torch.testing.assert_close(q.scene_prior, p.scene_prior)
+
+
+def test_last_chunk_reports_how_far_the_observation_moved_the_prior():
+    from lerobot_evoscene.model.scene_prefix import standardize
+
+    policy = build()
+    first, second = obs(policy, 1, b=2), obs(policy, 2, b=2)
+    with torch.no_grad():
+        policy.predict_action_chunk(first, noise=fixed_noise(policy, 2))
+        assert policy.last_chunk_info["prior_mismatch"] is None  # a cold start has no prior to disagree with
+        prior = policy.scene_prior.clone()
+        policy.predict_action_chunk(second, noise=fixed_noise(policy, 2))
+        inp = policy._inputs(second, training=False)
+        s_p = policy.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior).s_p
+    mismatch = policy.last_chunk_info["prior_mismatch"]
+    assert mismatch.shape == (2,) and (mismatch > 0).all()
+    torch.testing.assert_close(mismatch, ((standardize(s_p) - prior) ** 2).mean(dim=(1, 2)))
+    assert policy.last_chunk_info["executed_steps"] == policy.config.n_action_steps
+    policy.reset()
+    assert policy.last_chunk_info["prior_mismatch"] is None
