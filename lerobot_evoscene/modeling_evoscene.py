@@ -40,6 +40,7 @@ def prior_mismatch(s_p: Tensor, prior: Tensor) -> Tensor:
     agreed with what the previous chunk predicted; about 2: unrelated scenes."""
     return ((standardize(s_p.float()) - prior.float()) ** 2).mean(dim=(1, 2))
 
+
 TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
 # The training-noise counter travels with training checkpoints, so a resumed run draws what an uninterrupted
 # one would (see model/training_noise.py).
@@ -112,8 +113,9 @@ class EvoScenePolicy(PreTrainedPolicy):
     def reset(self):
         """Start of an episode: clear the action queue and the recurrent prior of every batch row."""
         self._queue: deque[Tensor] = deque()
-        # The last chunk's `prior_mismatch` (B,) (None on a cold start) and the executed count it settled.
-        self.last_chunk_info: dict = {"prior_mismatch": None, "executed_steps": None}
+        # The last chunk's `prior_mismatch` (B,) (None on a cold start), the executed count it settled and its
+        # corrected scene s_p (B, N_prior, D).
+        self.last_chunk_info: dict = {"prior_mismatch": None, "executed_steps": None, "s_p": None}
         self._scene_state.reset()
 
     @property
@@ -206,7 +208,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         self._scene_state.commit(ticket, scene if recurrent else None, actions)
         carried = recurrent and ticket.prior is not None
         self.last_chunk_info = {"prior_mismatch": prior_mismatch(prefix.s_p, prior) if carried else None,
-                                "executed_steps": ticket.executed_steps}
+                                "executed_steps": ticket.executed_steps, "s_p": prefix.s_p}
         if carried:
             logger.debug("prior mismatch per row: %s", self.last_chunk_info["prior_mismatch"].tolist())
         return actions

@@ -117,16 +117,16 @@ def collect_scene_states(conditions: dict[str, tuple], preprocessor, dataset, fr
                           if key.startswith("observation.") or key in ("task", "index")} for f in frames]
                 batch = preprocessor(default_collate(items))
                 for name, (pol, carry) in conditions.items():
-                    inp = pol._inputs(batch, training=False)
-                    prior = pol.scene_prior if carry else None
-                    if prior is None:
+                    if carry:  # the deployed chunk: its prefix's s_p, and the prior advanced past it
+                        pol.predict_action_chunk(batch, executed_steps=n[name])
+                        s_p = pol.last_chunk_info["s_p"]
+                    else:
+                        inp = pol._inputs(batch, training=False)
                         prior = pol.model.first_chunk_prior(len(frames))
-                    s_p = pol.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior).s_p
+                        s_p = pol.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior).s_p
                     for row, r in enumerate(rows):
                         if k < len(r):
                             out[name][r[k]] = s_p[row].float().flatten().numpy()
-                    if carry:
-                        pol.predict_action_chunk(batch, executed_steps=n[name])  # advances the prior
     finally:
         for name, (pol, _) in conditions.items():
             pol.config.prior_mode = modes[name]
