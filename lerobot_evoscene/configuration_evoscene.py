@@ -16,7 +16,8 @@ from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
 BACKBONE_FAMILIES = ("qwen2_5_vl",)
 PRIOR_MODES = ("recurrent", "cold")
-TRAIN_PRIOR_MODES = ("cold", "warm", "stored")
+TRAIN_PRIOR_MODES = ("cold", "warm", "stored", "bptt")
+BPTT_WRITE_BACKS = ("one_step", "euler")
 TIME_SAMPLINGS = ("uniform", "beta")
 DTYPES = ("float32", "bfloat16")
 KEYPOINT_ROUTES = ("prefix", "state", "both")
@@ -70,8 +71,14 @@ class EvoSceneConfig(PreTrainedConfig):
     scene_tokens: bool = True
     prior_mode: str = "recurrent"  # inference: "recurrent" writes ẑ^(k_K) back; "cold" = prior-off ablation
     # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
-    # on in the previous pass over the data (lerobot_evoscene/scene_prior_store.py).
+    # on in the previous pass over the data (lerobot_evoscene/scene_prior_store.py); "bptt" unrolls
+    # `bptt_chunks` consecutive control calls with the gradient through each written-back prior
+    # (lerobot_evoscene/truncated_bptt.py).
     train_prior_mode: str = "cold"
+    bptt_chunks: int = 3
+    # How the unrolled write-back ẑ^(k_K) is computed with its gradient: "one_step" one Euler step from noise,
+    # "euler" all num_inference_steps steps (the deployed integration).
+    bptt_write_back: str = "one_step"
     # Real-time chunking guidance (LeRobot's RTCConfig); lerobot-rollout's RTC engine sets it. None: off.
     rtc_config: RTCConfig | None = None
 
@@ -189,6 +196,12 @@ class EvoSceneConfig(PreTrainedConfig):
         self._check_choice("backbone", BACKBONE_FAMILIES)
         self._check_choice("prior_mode", PRIOR_MODES)
         self._check_choice("train_prior_mode", TRAIN_PRIOR_MODES)
+        self._check_choice("bptt_write_back", BPTT_WRITE_BACKS)
+        if self.bptt_chunks < 2:
+            raise EvoSceneConfigError(
+                f"`bptt_chunks` must be >= 2 (got {self.bptt_chunks}): an unroll of one control call has no "
+                "written-back prior to differentiate through. Memory tasks need >= 3 (cue, delay, decision)."
+            )
         self._check_choice("time_sampling", TIME_SAMPLINGS)
         self._check_choice("dtype", DTYPES)
         self._check_choice("keypoint_route", KEYPOINT_ROUTES)
@@ -338,10 +351,14 @@ class EvoSceneConfig(PreTrainedConfig):
     def observation_delta_indices(self) -> list[int] | None:
         if self.train_prior_mode == "warm":
             return [-self.warm_prior_period, 0]
+        if self.train_prior_mode == "bptt":  # the unroll's control calls: frames t, t+P, ..., t+(W-1)P
+            return [i * self.warm_prior_period for i in range(self.bptt_chunks)]
         return None
 
     @property
     def action_delta_indices(self) -> list[int]:
+        if self.train_prior_mode == "bptt":  # every chunk of the unroll cuts its own chunk_size actions
+            return list(range((self.bptt_chunks - 1) * self.warm_prior_period + self.chunk_size))
         return list(range(self.chunk_size))
 
     @property

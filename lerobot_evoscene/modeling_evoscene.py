@@ -42,6 +42,9 @@ def prior_mismatch(s_p: Tensor, prior: Tensor) -> Tensor:
 
 
 TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
+# Training prior modes that keep a ScenePriorStore (saved with, and resumed from, training checkpoints); "bptt"
+# starts each unroll from the scene the previous unroll of that episode handed on.
+STORED_PRIOR_MODES = ("stored", "bptt")
 # The training-noise counter travels with training checkpoints, so a resumed run draws what an uninterrupted
 # one would (see model/training_noise.py).
 TRAIN_NOISE_FILE = "training_noise_state.safetensors"
@@ -251,13 +254,36 @@ class EvoScenePolicy(PreTrainedPolicy):
                                                            self.model.num_scene_frames)
         with torch.no_grad():
             _, scene = self._sample(prev, cold, noise=(a_noise, z_noise))
-        warm = scene[:, self._scene_state.key_frame_index(self.config.n_action_steps)]
+        warm = scene[:, self.handed_on_key_frame]
         return torch.where(inp.prev_is_pad[:, None, None], cold, warm), {}
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        if self.config.train_prior_mode == "bptt":
+            from lerobot_evoscene.truncated_bptt import unrolled_loss
+
+            per_sample, logs = unrolled_loss(self, batch)
+        else:
+            inp = self._inputs(batch, training=True)
+            prior, prior_logs = self._training_prior(inp, batch)
+            per_sample, logs, _, z0 = self.chunk_loss(batch, inp, prior)
+            logs.update(prior_logs)
+            if self.config.train_prior_mode == "stored" and self.training:
+                # What this chunk hands on after P actions: its scene target at that key frame.
+                self._prior_store.write(*self._frame_keys(batch, inp.batch_size), z0[:, self.handed_on_key_frame])
+        logs["loss"] = per_sample.mean().item()
+        if reduction == "none":
+            return per_sample, logs
+        return per_sample.mean(), logs
+
+    @property
+    def handed_on_key_frame(self) -> int:
+        """Key frame of the scene a chunk hands to the next control call, P = n_action_steps actions later."""
+        return self._scene_state.key_frame_index(self.config.warm_prior_period)
+
+    def chunk_loss(self, batch: dict, inp: ModelInputs, prior: Tensor | None):
+        """One control call's training loss from `prior`: the per-sample (B,) loss, its logs, the prefix pass (a
+        write-back that keeps its graph starts from it) and the scene target z_0 (B, K, N_prior, D)."""
         cfg = self.config
-        inp = self._inputs(batch, training=True)
-        prior, prior_logs = self._training_prior(inp, batch)
         b, device = inp.batch_size, inp.state.device
         pad = cfg.random_shift_px
         u, a_noise, z_noise, shift = self._draw_training_noise(batch, b, device, self.model.num_scene_frames,
@@ -298,11 +324,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         else:
             scene_fm = torch.zeros_like(act_fm)
         per_sample = act_fm + cfg.lambda_scene_fm * scene_fm
-        logs = {"act_fm": act_fm.mean().item(), "scene_fm": scene_fm.mean().item(), **prior_logs}
-        if cfg.train_prior_mode == "stored" and self.training:
-            # What this chunk hands on after P actions: its scene target at that key frame.
-            self._prior_store.write(*self._frame_keys(batch, b),
-                                    z0[:, self._scene_state.key_frame_index(cfg.warm_prior_period)])
+        logs = {"act_fm": act_fm.mean().item(), "scene_fm": scene_fm.mean().item()}
 
         if ctx is not None:
             ctx.tau, ctx.scene_target, ctx.scene_velocity, ctx.action_velocity = tau, z0, v_z, v_a
@@ -310,11 +332,7 @@ class EvoScenePolicy(PreTrainedPolicy):
                 term = hook(ctx)
                 per_sample = per_sample + hook.weight * (term if term.ndim else term.expand(b))
                 logs[name] = term.mean().item()
-
-        logs["loss"] = per_sample.mean().item()
-        if reduction == "none":
-            return per_sample, logs
-        return per_sample.mean(), logs
+        return per_sample, logs, prefix, z0
 
     # --- checkpoints -------------------------------------------------------------------------------
     @classmethod
@@ -331,7 +349,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         super()._save_pretrained(save_directory, state_dict=state_dict)
         if self.training:  # a training checkpoint (lerobot-train saves in train mode; exports are in eval mode)
             save_file(self._train_noise.state_dict(), str(Path(save_directory) / TRAIN_NOISE_FILE))
-            if self.config.train_prior_mode == "stored":
+            if self.config.train_prior_mode in STORED_PRIOR_MODES:
                 save_file(self._prior_store.state_dict(), str(Path(save_directory) / STORE_FILE))
         # The tokenizer travels with the checkpoint so the folder is self-contained.
         name = resolve_tokenizer_name(self.config.tokenizer_name, self.config.pretrained_backbone_path)
@@ -372,6 +390,6 @@ class EvoScenePolicy(PreTrainedPolicy):
         if noise_file.is_file():
             model._train_noise.load_state_dict(load_file(str(noise_file)))
         store_file = Path(model_file).parent / STORE_FILE
-        if store_file.is_file() and model.config.train_prior_mode == "stored":
+        if store_file.is_file() and model.config.train_prior_mode in STORED_PRIOR_MODES:
             model._prior_store.load_state_dict(load_file(str(store_file)))
         return model

@@ -133,7 +133,8 @@ def test_syntax_round_trip_and_order():
     [
         ("hide:goal", "not of the form"),
         ("fly:goal@3", "unknown kind 'fly'"),
-        ("hide:goal@x", "the step 'x' is not an int"),
+        ("hide:goal@x", "unknown timeline point 'x'"),
+        ("hide:goal@cue+x", "the step 'cue\\+x' is not an int"),
         ("hide:goal@-1", "not of the form|the step must be >= 0"),
         ("hide@3", "hide needs a target"),
         ("drop_views:wrist@3", "drop_views takes no target"),
@@ -197,3 +198,30 @@ def test_lerobot_eval_runs_a_memory_task_with_scheduled_events(tmp_path):
     r = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "HF_HUB_OFFLINE": "1"}, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert json.loads((out / "eval_info.json").read_text())["overall"]["n_episodes"] == 1
+
+
+def test_steps_counted_from_a_memory_tasks_timeline():
+    """`drop_views@cue` blinds every view from the step the cue goes out, whatever cue length the episode drew;
+    `show:cue@cue` keeps the cue in view (the ceiling's schedule); both round-trip through the string form."""
+    events = parse_events("drop_views@cue;show:cue@cue;hide:pad_left@decision+2")
+    assert parse_events(format_events(events)) == events and all(Event.from_dict(e.to_dict()) == e for e in events)
+    seen = set()
+    for seed in range(4):
+        env = EvoSceneFetchEnv("remember_side", resolution=RES, randomized=True, events="drop_views@cue;show:cue@cue")
+        obs, _ = env.reset(seed=seed)
+        cue, decision = env.task_obj.cue_steps, env.task_obj.decision_step
+        seen.add(cue)
+        lamp = np.flatnonzero(env.scene.model.geom_bodyid == env.scene.model.body("cue").id)
+        for t in range(1, decision + 1):
+            obs, *_ = env.step(np.zeros(4, dtype=np.float32))
+            assert all((obs["pixels"][v].max() == 0) == (t >= cue) for v in VIEWS), (seed, t, cue)
+            assert (env.scene.model.geom_rgba[lamp, 3] > 0).all(), (seed, t)  # shown again at the hide's step
+        # The recorder's schedule is the episode's, with absolute steps.
+        assert {str(e) for e in env.episode_events.events} >= {f"drop_views@{cue}", f"show:cue@{cue}"}
+        env.close()
+    assert len(seen) > 1  # Rand drew different cue lengths, and the events followed them
+
+
+def test_a_timeline_step_on_a_task_without_one_is_refused():
+    with pytest.raises(ValueError, match="'cue' point of a memory task's timeline"):
+        EvoSceneFetchEnv("reach", resolution=RES, events="drop_views@cue")

@@ -15,6 +15,11 @@ String syntax (``--env.events``, ``record_suite --events``): events separated by
   - ``occlude:OBJ[:DX,DY]@S``: an opaque cover drops over the object (offset by DX, DY metres); the object
     is still there, unseen.
 
+On a memory task STEP may also name a point of the episode's own timeline, drawn at reset: ``cue`` (the step
+the cue goes out) or ``decision`` (the decision step), optionally ``+N`` steps later: ``drop_views@cue`` blinds
+the policy for the rest of the episode once the cue is gone, ``show:cue@cue`` keeps the cue in view (the
+task's own hide fires first at the same step).
+
 Example: ``--env.events='occlude:goal@8;drop_view:wrist@20'``. Object names are the task's scene bodies
 (``goal``, ``block_red``, ``cue``, ...); an unknown one is refused when the env is built, with the list.
 
@@ -38,10 +43,12 @@ OCCLUDER = "occluder"
 OCCLUDER_HALF = (0.11, 0.11, 0.02)
 OCCLUDER_RGBA = (0.55, 0.40, 0.25, 1.0)
 
+# Timeline points a memory task draws per episode, which a STEP may name (see the module doc).
+ANCHORS = ("cue", "decision")
 SYNTAX = (
     "events separated by ';', each KIND[:TARGET[:DX,DY]]@STEP with KIND one of "
-    "hide:OBJ, show:OBJ, drop_view:VIEW, drop_views, move:OBJ:DX,DY, occlude:OBJ[:DX,DY] "
-    "and no space after a colon (e.g. 'occlude:goal@8;drop_view:wrist@20')"
+    "hide:OBJ, show:OBJ, drop_view:VIEW, drop_views, move:OBJ:DX,DY, occlude:OBJ[:DX,DY], STEP an int or, on a "
+    "memory task, cue[+N] or decision[+N], and no space after a colon (e.g. 'occlude:goal@8;drop_views@cue')"
 )
 
 
@@ -51,19 +58,24 @@ class Event:
     kind: str
     target: str = ""
     offset: tuple[float, float] = (0.0, 0.0)
+    anchor: str = ""  # "" : `step` counts from the reset; one of ANCHORS: steps after that timeline point
 
     def __str__(self) -> str:
         s = self.kind if not self.target else f"{self.kind}:{self.target}"
         if self.kind == MOVE or (self.kind == OCCLUDE and any(self.offset)):
             s += f":{self.offset[0]!r},{self.offset[1]!r}"
+        if self.anchor:
+            return f"{s}@{self.anchor}" + (f"+{self.step}" if self.step else "")
         return f"{s}@{self.step}"
 
     def to_dict(self) -> dict:
-        return {"step": self.step, "kind": self.kind, "target": self.target, "offset": list(self.offset)}
+        d = {"step": self.step, "kind": self.kind, "target": self.target, "offset": list(self.offset)}
+        return {**d, "anchor": self.anchor} if self.anchor else d
 
     @classmethod
     def from_dict(cls, d: dict) -> Event:
-        return check(cls(int(d["step"]), str(d["kind"]), str(d.get("target", "")), _pair(d.get("offset", (0, 0)))))
+        return check(cls(int(d["step"]), str(d["kind"]), str(d.get("target", "")), _pair(d.get("offset", (0, 0))),
+                         str(d.get("anchor", ""))))
 
 
 def _pair(v) -> tuple[float, float]:
@@ -86,6 +98,8 @@ def check(event: Event, field: str = "events") -> Event:
         raise _bad(str(e), f"unknown kind {e.kind!r}", field)
     if e.step < 0:
         raise _bad(str(e), "the step must be >= 0", field)
+    if e.anchor and e.anchor not in ANCHORS:
+        raise _bad(str(e), f"unknown timeline point {e.anchor!r}, points are {list(ANCHORS)}", field)
     if e.kind == DROP_VIEWS and e.target:
         raise _bad(str(e), "drop_views takes no target", field)
     if e.kind != DROP_VIEWS and not e.target:
@@ -100,6 +114,7 @@ def check(event: Event, field: str = "events") -> Event:
 
 
 _EVENT = re.compile(r"^(?P<kind>[a-z_]+)(?::(?P<target>[A-Za-z0-9_]+))?(?::(?P<offset>[^@]+))?@(?P<step>[^@]*)$")
+_ANCHORED = re.compile(r"^(?P<anchor>[a-z_]+)(?:\+(?P<after>[0-9]+))?$")
 
 
 def parse_events(spec: str | Sequence[Event] | None, field: str = "--env.events") -> tuple[Event, ...]:
@@ -116,23 +131,37 @@ def parse_events(spec: str | Sequence[Event] | None, field: str = "--env.events"
         m = _EVENT.match(text.replace(" ", ""))
         if m is None:
             raise _bad(text, "not of the form KIND[:TARGET[:DX,DY]]@STEP", field)
+        anchored = _ANCHORED.match(m["step"])
         try:
-            step = int(m["step"])
+            step = int(anchored["after"] or 0) if anchored else int(m["step"])
         except ValueError:
-            raise _bad(text, f"the step {m['step']!r} is not an int", field) from None
+            raise _bad(text, f"the step {m['step']!r} is not an int, cue[+N] or decision[+N]", field) from None
         offset = (0.0, 0.0)
         if m["offset"] is not None:
             try:
                 offset = _pair(float(x) for x in m["offset"].split(","))
             except ValueError:
                 raise _bad(text, f"the offset {m['offset']!r} is not DX,DY in metres", field) from None
-        events.append(check(Event(step, m["kind"], m["target"] or "", offset), field))
+        anchor = anchored["anchor"] if anchored else ""
+        events.append(check(Event(step, m["kind"], m["target"] or "", offset, anchor), field))
     return tuple(sorted(events))
 
 
 def format_events(events: Iterable[Event]) -> str:
     """The string form that :func:`parse_events` reads back."""
     return ";".join(str(e) for e in sorted(events))
+
+
+def resolve_anchors(events: Iterable[Event], timeline: dict[str, int], task: str,
+                    field: str = "--env.events") -> tuple[Event, ...]:
+    """The schedule with every timeline-anchored step made absolute from this episode's `timeline`."""
+    out = []
+    for e in events:
+        if e.anchor and e.anchor not in timeline:
+            raise ValueError(f"{field}: {str(e)!r} counts from the {e.anchor!r} point of a memory task's timeline, "
+                             f"which task {task!r} has not; give the step as an int.")
+        out.append(Event(timeline[e.anchor] + e.step, e.kind, e.target, e.offset) if e.anchor else e)
+    return tuple(sorted(out))
 
 
 def needs_occluder(events: Iterable[Event]) -> bool:

@@ -26,7 +26,14 @@ import numpy as np  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 
 from lerobot_evoscene.data.keys import STATE_DIM, VIEWS  # noqa: E402
-from lerobot_evoscene.envs.events import EpisodeEvents, Event, check_targets, needs_occluder, parse_events  # noqa: E402
+from lerobot_evoscene.envs.events import (  # noqa: E402
+    EpisodeEvents,
+    Event,
+    check_targets,
+    needs_occluder,
+    parse_events,
+    resolve_anchors,
+)
 from lerobot_evoscene.envs.fetch_scene import FetchScene, MultiViewCamera  # noqa: E402
 from lerobot_evoscene.envs.rendering import MSAA_SAMPLES  # noqa: E402
 from lerobot_evoscene.envs.tasks import make_task  # noqa: E402
@@ -72,6 +79,9 @@ class EvoSceneFetchEnv(gym.Env):
         if needs_occluder(self.events):
             spec = spec.with_occluder()
         check_targets(self.events, spec.object_names(), task, field="events (--env.events)")
+        # Steps counted from a timeline point are refused now, not at the first reset, on a task without one.
+        resolve_anchors(self.events, dict.fromkeys(self.task_obj.timeline_point_names, 0), task,
+                        field="events (--env.events)")
         self.scene = FetchScene(
             spec,
             block_gripper=self.task_obj.block_gripper,
@@ -98,7 +108,8 @@ class EvoSceneFetchEnv(gym.Env):
         self.scene.reset()
         self.scene.restore_model()
         self.task_obj.reset(self.scene, self.np_random, self.randomized)
-        self.episode_events = EpisodeEvents((*self.events, *self.task_obj.events()))
+        configured = resolve_anchors(self.events, self.task_obj.timeline_points(), task=self.task)
+        self.episode_events = EpisodeEvents((*configured, *self.task_obj.events()))
         self.episode_events.fire(self.scene, 0)
         self.scene.forward()
         # Own stream for dropout, so enabling it never changes the episode layout drawn above.

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_evoscene.envs.events import HIDE, OCCLUDE, OCCLUDER_HALF, SHOW, Event
+from lerobot_evoscene.envs.events import ANCHORS, HIDE, OCCLUDE, OCCLUDER_HALF, SHOW, Event
 
 RED = (0.85, 0.12, 0.12, 1.0)
 BLUE = (0.12, 0.30, 0.90, 1.0)
@@ -74,6 +74,12 @@ class Task:
     def events(self) -> tuple[Event, ...]:
         """The task's own scheduled events for the episode laid out by the last ``reset``."""
         return ()
+
+    timeline_point_names: tuple[str, ...] = ()  # what ``timeline_points`` returns, known before any reset
+
+    def timeline_points(self) -> dict[str, int]:
+        """Steps of the last ``reset``'s timeline that ``--env.events`` may count from (``events.ANCHORS``)."""
+        return {}
 
     def episode_facts(self) -> dict:
         """What the episode's layout hides from the policy (the cue, the timeline), for the recorder."""
@@ -292,6 +298,11 @@ class MemoryTask(Task):
 
     def target(self) -> np.ndarray:
         raise NotImplementedError
+
+    timeline_point_names = ANCHORS
+
+    def timeline_points(self) -> dict[str, int]:
+        return {"cue": self.cue_steps, "decision": self.decision_step}
 
     def episode_facts(self) -> dict:
         return {"cue_steps": self.cue_steps, "delay_steps": self.delay_steps, "decision_step": self.decision_step,

@@ -1,0 +1,217 @@
+"""Does the carried scene prior remember? Training prior modes compared on the suite's memory tasks.
+
+    python benchmarks/memory.py --out runs/memory --task remember_side --modes cold,stored,bptt --steps 1500
+    python benchmarks/memory.py --out runs/memory --report
+
+Each mode trains EvoScene full (`policy_configs/ablation_full.json`: rep, pred, geo, recurrent prior at
+inference; 16-step chunks, 4 actions per call) with LeRobot's `lerobot-train` on one Rand recording of the task
+and the same step budget, differing only in `train_prior_mode` (cold, warm, stored, bptt: see
+configuration_evoscene.py). Every checkpoint then runs `lerobot-eval` four times on the same evaluation seeds:
+
+  - recurrent:          as deployed, the written-back prior carried from call to call;
+  - cold_prior:         `--policy.prior_mode=cold`: every call starts from the first-chunk prior (no memory);
+  - dropped_after_cue:  recurrent, with every view black from the step the cue goes out (`drop_views@cue`);
+  - blind:              every view dropped at every step (`--env.view_dropout=1.0`).
+
+The `cue_visible` mode is the learned ceiling: its own recording and every evaluation keep the cue in view
+(`show:cue@cue`), so the task needs no memory. A cell (`<out>/<task>/<mode>/seed<k>/cell.json`) that exists is
+kept and a trained checkpoint is not trained again, so a stopped run resumes. `--report` writes
+`<out>/report.json` and a table with 95% Wilson intervals, chance, and recurrent against cold prior paired over
+the same episodes (sign test).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import evidence  # noqa: E402  the evidence runner's train, evaluate and statistics parts
+
+PRESET = "ablation_full.json"
+CUE_VISIBLE_EVENTS = "show:cue@cue"  # the task's hide fires first at that step, then the cue is shown again
+
+
+@dataclass(frozen=True)
+class Mode:
+    train_args: tuple[str, ...]
+    cue_visible: bool = False
+    note: str = ""
+
+
+MODES: dict[str, Mode] = {
+    "cold": Mode(("--policy.train_prior_mode=cold",), note="the paper's default: learned first-chunk prior"),
+    "warm": Mode(("--policy.train_prior_mode=warm",), note="the deployed path on frame t-P, no gradient"),
+    "stored": Mode(("--policy.train_prior_mode=stored",), note="the previous pass's hand-on, no gradient"),
+    "bptt": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_chunks=3", "--policy.bptt_write_back=one_step"),
+                 note="3 calls unrolled, gradient through a one-step write-back"),
+    "bptt_euler": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_chunks=3",
+                        "--policy.bptt_write_back=euler"),
+                       note="3 calls unrolled, gradient through all Euler steps of the write-back"),
+    "cue_visible": Mode(("--policy.train_prior_mode=cold",), cue_visible=True,
+                        note="learned ceiling: the cue never goes out, in the data and in every evaluation"),
+}
+
+# name -> (view dropout, extra lerobot-eval arguments)
+EVALS: dict[str, tuple[float, tuple[str, ...]]] = {
+    "recurrent": (0.0, ()),
+    "cold_prior": (0.0, ("--policy.prior_mode=cold",)),
+    "dropped_after_cue": (0.0, ("--env.events=drop_views@cue",)),
+    "blind": (1.0, ()),
+}
+
+
+def record(out: Path, task: str, episodes: int, msaa: int, cue_visible: bool) -> Path:
+    root = out / "data" / (f"{task}_cue_visible" if cue_visible else task)
+    if not (root / "meta" / "info.json").is_file():
+        root.parent.mkdir(parents=True, exist_ok=True)
+        events = [f"--events={CUE_VISIBLE_EVENTS}"] if cue_visible else []
+        evidence.run([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={root}",
+                      f"--repo-id=local/{task}", f"--task={task}", f"--episodes={episodes}", "--randomized",
+                      f"--msaa-samples={msaa}", "--overwrite", *events], root.parent / f"{root.name}.log")
+    return root
+
+
+def train(s: evidence.Settings, task: str, mode: Mode, data: Path, seed: int, folder: Path) -> dict:
+    train_dir = folder / "train"
+    timing = folder / "train.json"
+    if timing.is_file():
+        return json.loads(timing.read_text())
+    if train_dir.exists():  # an interrupted run: lerobot-train refuses an existing folder without --resume
+        shutil.rmtree(train_dir)
+    row = evidence.Row(preset=PRESET, train_args=mode.train_args)
+    args = evidence.train_args(s, row, data, task, seed, train_dir)
+    evidence.prepare_teachers(row, args, data, task)
+    wall = evidence.run([evidence.BIN / "lerobot-train", *args], folder / "train.log")
+    windows = [(float(u), float(d)) for u, d in evidence.LOG.findall((folder / "train.log").read_text())][1:]
+    ckpt = train_dir / "checkpoints" / "last" / "pretrained_model"
+    result = {"train_wall_s": round(wall, 1), "command": "lerobot-train " + " ".join(str(a) for a in args),
+              "updt_s": round(statistics.mean(u for u, _ in windows), 4) if windows else None,
+              "data_s": round(statistics.mean(d for _, d in windows), 4) if windows else None,
+              "params": evidence.checkpoint_params(ckpt)}
+    timing.write_text(json.dumps(result, indent=2))
+    return result
+
+
+def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: Path | None, msaa: int) -> dict:
+    from lerobot_evoscene.envs.tasks import make_task
+    from lerobot_evoscene.tools.demo import run_side_by_side
+
+    mode = MODES[mode_name]
+    folder = s.out / task / mode_name / f"seed{seed}"
+    result_file = folder / "cell.json"
+    if result_file.is_file():
+        print(f"[{task} / {mode_name} / seed {seed}] done before, kept", flush=True)
+        return json.loads(result_file.read_text())
+    print(f"[{task} / {mode_name} / seed {seed}] {mode.note}", flush=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    if mode.cue_visible or data is None:
+        data = record(s.out, task, s.episodes, msaa, mode.cue_visible)
+    train_info = train(s, task, mode, data, seed, folder)
+    ckpt = folder / "train" / "checkpoints" / "last" / "pretrained_model"
+    cell = evidence.Cell(task, True)
+    always = (f"--env.msaa_samples={msaa}",)
+    todo = {}
+    for name, (dropout, extra) in EVALS.items():
+        if (folder / f"eval_{name}" / "eval_info.json").is_file():
+            continue
+        if mode.cue_visible:  # the ceiling keeps the cue in view in every evaluation too
+            events = [a.split("=", 1)[1] for a in extra if a.startswith("--env.events=")]
+            extra = (*[a for a in extra if not a.startswith("--env.events=")],
+                     "--env.events=" + ";".join([CUE_VISIBLE_EVENTS, *events]))
+        todo[name] = (evidence.eval_command(s, cell, ckpt, folder / f"eval_{name}", dropout, (*always, *extra)),
+                      folder / f"eval_{name}.log")
+    if todo:
+        run_side_by_side(todo, env=evidence.ENV)
+    evals = {}
+    for name in EVALS:
+        info = json.loads((folder / f"eval_{name}" / "eval_info.json").read_text())
+        successes = [bool(x) for x in info["per_task"][0]["metrics"]["successes"]]
+        evals[name] = {"successes": successes, "n": len(successes), "pc_success": info["overall"]["pc_success"]}
+    result = {"task": task, "mode": mode_name, "mode_note": mode.note, "train_args": list(mode.train_args),
+              "seed": seed, "steps": s.steps, "batch_size": s.batch_size, "data": str(data),
+              "eval_seed": s.eval_seed, "msaa_samples": msaa, "chance": make_task(task).chance, "train": train_info,
+              "evals": {k: {**v, "args": list(EVALS[k][1])} for k, v in evals.items()}}
+    result_file.write_text(json.dumps(result, indent=2) + "\n")
+    print("  " + "  ".join(f"{k} {v['pc_success']:.0f}%" for k, v in evals.items())
+          + f"  ({evals['recurrent']['n']} episodes; training {train_info['train_wall_s'] / 60:.1f} min)", flush=True)
+    return result
+
+
+def report(out: Path) -> dict:
+    from lerobot_evoscene.tools.success_stats import wilson_interval
+
+    cells = [json.loads(f.read_text()) for f in sorted(out.glob("*/*/seed*/cell.json"))]
+    rows = []
+    for c in cells:
+        entry = {"task": c["task"], "mode": c["mode"], "seed": c["seed"], "steps": c["steps"],
+                 "chance_pc": round(100 * c["chance"], 1), "train_min": round(c["train"]["train_wall_s"] / 60, 1),
+                 "updt_s": c["train"]["updt_s"]}
+        for name, e in c["evals"].items():
+            k = sum(e["successes"])
+            lo, hi = wilson_interval(k, e["n"])
+            entry[name] = {"pc": round(100 * k / e["n"], 1), "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)],
+                           "n": e["n"]}
+        pairs = list(zip(c["evals"]["recurrent"]["successes"], c["evals"]["cold_prior"]["successes"], strict=True))
+        won, lost = sum(a and not b for a, b in pairs), sum(b and not a for a, b in pairs)
+        entry["recurrent_vs_cold_prior"] = {"diff_pc": round(100 * (won - lost) / len(pairs), 1), "won": won,
+                                            "lost": lost, "sign_test_p": round(evidence.sign_test_p(won, lost), 4)}
+        rows.append(entry)
+    result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows), 1)}
+    (out / "report.json").write_text(json.dumps(result, indent=2) + "\n")
+
+    def pc(e):
+        return f"{e['pc']:.0f}% ({e['wilson_95_pc'][0]:.0f}-{e['wilson_95_pc'][1]:.0f})"
+
+    print("| task | training prior | seed | steps | recurrent | cold prior | views dropped after cue | all views "
+          "dropped | recurrent - cold (won/lost, p) | chance | training | step |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        d = r["recurrent_vs_cold_prior"]
+        step = f"{r['updt_s']:.2f} s" if r["updt_s"] else "-"
+        print(f"| {r['task']} | {r['mode']} | {r['seed']} | {r['steps']} | {pc(r['recurrent'])} | "
+              f"{pc(r['cold_prior'])} | {pc(r['dropped_after_cue'])} | {pc(r['blind'])} | {d['diff_pc']:+.0f} pts "
+              f"({d['won']}/{d['lost']}, p={d['sign_test_p']:.3f}) | {r['chance_pc']:.0f}% | {r['train_min']:.1f} min "
+              f"| {step} |")
+    print(f"total training: {result['total_train_min']:.1f} min")
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--task", default="remember_side", help="a memory task: remember_side, occluded_reach, "
+                                                             "remember_color")
+    p.add_argument("--modes", default="cold,stored,bptt", help=f"comma-separated, from {list(MODES)}")
+    p.add_argument("--seeds", default="0")
+    p.add_argument("--data", type=Path, default=None,
+                   help="an existing Rand recording of the task (teacher data included); default: record one")
+    p.add_argument("--episodes", type=int, default=200, help="demonstrations to record when --data is not given")
+    p.add_argument("--msaa-samples", type=int, default=0, help="render anti-aliasing, recording and evaluation")
+    p.add_argument("--steps", type=int, default=1500, help="lerobot-train steps of every mode")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--eval-seed", type=int, default=5000)
+    p.add_argument("--train-arg", action="append", default=[], help="extra lerobot-train argument for every mode")
+    p.add_argument("--report", action="store_true", help="only write the table of the cells done so far")
+    a = p.parse_args(argv)
+    out = a.out.resolve()
+    if a.report:
+        report(out)
+        return
+    modes = evidence.parse_list(a.modes, MODES, "modes")
+    s = evidence.Settings(out, a.episodes, a.steps, a.batch_size, a.eval_episodes, a.eval_seed, a.train_arg)
+    out.mkdir(parents=True, exist_ok=True)
+    for seed in (int(x) for x in a.seeds.split(",")):
+        for mode in modes:
+            run_cell(s, a.task, mode, seed, a.data.resolve() if a.data else None, a.msaa_samples)
+    report(out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,64 @@
+"""benchmarks/memory.py: modes differ only in the training prior, every checkpoint is evaluated four ways on the
+same episodes, the report pairs recurrent against cold prior; one tiny BPTT cell runs through LeRobot's scripts."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+import memory  # noqa: E402
+
+
+def test_modes_differ_only_in_the_training_prior_and_the_ceiling_keeps_the_cue():
+    for name, mode in memory.MODES.items():
+        assert all(a.startswith("--policy.train_prior_mode=") or a.startswith("--policy.bptt_")
+                   for a in mode.train_args), name
+    assert memory.MODES["cue_visible"].cue_visible and not memory.MODES["bptt"].cue_visible
+    assert memory.EVALS["blind"][0] == 1.0 and "--env.events=drop_views@cue" in memory.EVALS["dropped_after_cue"][1]
+
+
+def _cell(out: Path, mode: str, recurrent: list[bool], cold: list[bool]):
+    folder = out / "remember_side" / mode / "seed0"
+    folder.mkdir(parents=True)
+    n = len(recurrent)
+
+    def ev(s):
+        return {"successes": s, "n": n, "pc_success": 100 * sum(s) / n, "args": []}
+
+    (folder / "cell.json").write_text(json.dumps({
+        "task": "remember_side", "mode": mode, "seed": 0, "steps": 10, "chance": 0.5,
+        "train": {"train_wall_s": 120.0, "updt_s": 0.5},
+        "evals": {"recurrent": ev(recurrent), "cold_prior": ev(cold), "dropped_after_cue": ev(cold),
+                  "blind": ev([False] * n)}}))
+
+
+def test_report_pairs_recurrent_with_cold_prior_on_the_same_episodes(tmp_path):
+    _cell(tmp_path, "bptt", [True, True, True, False], [True, False, False, True])
+    r = memory.report(tmp_path)
+    (c,) = r["cells"]
+    assert c["recurrent"]["pc"] == 75.0 and c["cold_prior"]["pc"] == 50.0 and c["chance_pc"] == 50.0
+    assert c["recurrent_vs_cold_prior"] == {"diff_pc": 25.0, "won": 2, "lost": 1, "sign_test_p": 1.0}
+    lo, hi = c["recurrent"]["wilson_95_pc"]
+    assert lo < 75.0 < hi and r["total_train_min"] == 2.0
+
+
+@pytest.mark.slow
+def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
+    out = tmp_path / "memory"
+    args = ["--out", str(out), "--task", "remember_side", "--modes", "bptt", "--episodes", "2", "--steps", "2",
+            "--batch-size", "2", "--eval-episodes", "2"]
+    memory.main(args)
+    folder = out / "remember_side" / "bptt" / "seed0"
+    cell = json.loads((folder / "cell.json").read_text())
+    assert set(cell["evals"]) == set(memory.EVALS) and all(e["n"] == 2 for e in cell["evals"].values())
+    assert "--policy.train_prior_mode=bptt" in cell["train"]["command"] and cell["chance"] == 0.5
+    # The unroll's store travels with the training checkpoint.
+    assert (folder / "train" / "checkpoints" / "last" / "pretrained_model" / "scene_prior_store.safetensors").is_file()
+    assert "--env.events=drop_views@cue" in (folder / "eval_dropped_after_cue.log").read_text().splitlines()[0]
+    mtime = (folder / "cell.json").stat().st_mtime
+    memory.main(args)  # resumes: nothing runs again
+    assert (folder / "cell.json").stat().st_mtime == mtime
