@@ -66,11 +66,13 @@ EVALS: dict[str, tuple[float, tuple[str, ...]]] = {
 }
 
 
-def record(out: Path, task: str, episodes: int, msaa: int, cue_visible: bool) -> Path:
-    root = out / "data" / (f"{task}_cue_visible" if cue_visible else task)
+def record(out: Path, task: str, episodes: int, msaa: int, cue_visible: bool, privileged: bool) -> Path:
+    name = task + ("_cue_visible" if cue_visible else "") + ("_privileged" if privileged else "")
+    root = out / "data" / name
     if not (root / "meta" / "info.json").is_file():
         root.parent.mkdir(parents=True, exist_ok=True)
         events = [f"--events={CUE_VISIBLE_EVENTS}"] if cue_visible else []
+        events += ["--privileged-teacher"] if privileged else []
         evidence.run([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={root}",
                       f"--repo-id=local/{task}", f"--task={task}", f"--episodes={episodes}", "--randomized",
                       f"--msaa-samples={msaa}", "--overwrite", *events], root.parent / f"{root.name}.log")
@@ -98,7 +100,8 @@ def train(s: evidence.Settings, task: str, mode: Mode, data: Path, seed: int, fo
     return result
 
 
-def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: Path | None, msaa: int) -> dict:
+def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: Path | None, msaa: int,
+             privileged: bool = False) -> dict:
     from lerobot_evoscene.envs.tasks import make_task
     from lerobot_evoscene.tools.demo import run_side_by_side
 
@@ -111,7 +114,7 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
     print(f"[{task} / {mode_name} / seed {seed}] {mode.note}", flush=True)
     folder.mkdir(parents=True, exist_ok=True)
     if mode.cue_visible or data is None:
-        data = record(s.out, task, s.episodes, msaa, mode.cue_visible)
+        data = record(s.out, task, s.episodes, msaa, mode.cue_visible, privileged)
     train_info = train(s, task, mode, data, seed, folder)
     ckpt = folder / "train" / "checkpoints" / "last" / "pretrained_model"
     cell = evidence.Cell(task, True)
@@ -135,7 +138,7 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
         evals[name] = {"successes": successes, "n": len(successes), "pc_success": info["overall"]["pc_success"]}
     result = {"task": task, "mode": mode_name, "mode_note": mode.note, "train_args": list(mode.train_args),
               "seed": seed, "steps": s.steps, "batch_size": s.batch_size, "data": str(data),
-              "eval_seed": s.eval_seed, "msaa_samples": msaa, "chance": make_task(task).chance, "train": train_info,
+              "eval_seed": s.eval_seed, "msaa_samples": msaa, "privileged_teacher": privileged, "chance": make_task(task).chance, "train": train_info,
               "evals": {k: {**v, "args": list(EVALS[k][1])} for k, v in evals.items()}}
     result_file.write_text(json.dumps(result, indent=2) + "\n")
     print("  " + "  ".join(f"{k} {v['pc_success']:.0f}%" for k, v in evals.items())
@@ -193,6 +196,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="an existing Rand recording of the task (teacher data included); default: record one")
     p.add_argument("--episodes", type=int, default=200, help="demonstrations to record when --data is not given")
     p.add_argument("--msaa-samples", type=int, default=0, help="render anti-aliasing, recording and evaluation")
+    p.add_argument("--privileged-teacher", action="store_true",
+                   help="record with the simulator's full-scene teacher depth (occluders removed; beyond the paper)")
     p.add_argument("--steps", type=int, default=1500, help="lerobot-train steps of every mode")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--eval-episodes", type=int, default=50)
@@ -209,7 +214,8 @@ def main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     for seed in (int(x) for x in a.seeds.split(",")):
         for mode in modes:
-            run_cell(s, a.task, mode, seed, a.data.resolve() if a.data else None, a.msaa_samples)
+            run_cell(s, a.task, mode, seed, a.data.resolve() if a.data else None, a.msaa_samples,
+                     a.privileged_teacher)
     report(out)
 
 

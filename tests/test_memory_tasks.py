@@ -75,6 +75,24 @@ def test_occluded_reach_marker_in_view_then_under_the_cover():
     env.close()
 
 
+def test_privileged_teacher_depth_sees_under_the_cover_and_the_cameras_do_not():
+    """The privileged teacher frame is rendered without the cover, the policy's views and the normal teacher
+    frame keep it; the cover is back for the next observation."""
+    env = EvoSceneFetchEnv("occluded_reach", resolution=RES)
+    env.reset(seed=1)
+    task = env.task_obj
+    obs = hold(env, task.cue_steps)  # the cover has dropped
+    rc = project(env, "head", [*task.goal_xy, TABLE_TOP_Z])
+    seen, full = env.teacher_frame()["head"]["depth"][rc], env.teacher_frame(privileged=True)["head"]["depth"][rc]
+    assert full > seen + 0.02  # the marker on the table lies deeper than the cover's top
+    assert looks_like(pixel(obs, rc, "head"), OCCLUDER_RGBA)
+    assert looks_like(pixel(hold(env, 1), rc, "head"), OCCLUDER_RGBA)
+    env.reset(seed=1)  # before the cover drops there is nothing to remove: both depths agree
+    np.testing.assert_array_equal(env.teacher_frame()["head"]["depth"],
+                                  env.teacher_frame(privileged=True)["head"]["depth"])
+    env.close()
+
+
 def test_remember_color_cue_vanishes_and_candidates_appear_at_the_decision():
     env = EvoSceneFetchEnv("remember_color", resolution=RES)
     obs, _ = env.reset(seed=2)

@@ -78,12 +78,13 @@ def test_round_trip_with_future_frames_and_padding(suite_ds):
 def test_teacher_keys_round_trip_and_match_env(suite_ds):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_evoscene.data.teacher_data import read_columns
+    from lerobot_evoscene.data.teacher_data import read_columns, teacher_view
     from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
 
     root, report = suite_ds
     ds = LeRobotDataset("local/test_pick_place", root=root, video_backend=video_backend())
     assert not any(k.startswith("observation.") for k in teacher_keys())
+    assert teacher_view(root) == "cameras"  # the default teacher sees what the policy sees
     assert not set(teacher_keys()) & set(ds.features)  # beside the table: lerobot-train never loads them
     data = read_columns(root, teacher_keys())
     assert data["index"].tolist() == list(range(report.frames))
@@ -170,6 +171,18 @@ def test_event_schedule_round_trips_per_episode(tmp_path):
     env.close()
     assert LeRobotDataset("local/rs", root=root, video_backend=video_backend()).num_episodes == 2
     assert sorted(p.name for p in (root / EVENTS_DIR).iterdir()) == ["episode_000000.json", "episode_000001.json"]
+
+
+def test_privileged_teacher_is_recorded_as_such(tmp_path):
+    from lerobot_evoscene.data.teacher_data import teacher_view
+
+    root = tmp_path / "occ"
+    record_suite_report(root, "local/occ", "occluded_reach", episodes=1, seed=0, resolution=32,
+                        privileged_teacher=True)
+    assert teacher_view(root) == "privileged"
+    with pytest.raises(ValueError, match="--no-teacher"):
+        record_suite_report(tmp_path / "x", "local/x", "occluded_reach", episodes=1, teacher=False,
+                            privileged_teacher=True)
 
 
 def test_no_events_no_schedule_files(suite_ds):

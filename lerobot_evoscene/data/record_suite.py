@@ -91,6 +91,7 @@ def record_suite_report(
     events: str = "",
     reobserve_steps: int | None = None,
     msaa_samples: int = MSAA_SAMPLES,
+    privileged_teacher: bool = False,
 ) -> RecordReport:
     from lerobot_evoscene.envs.experts import run_expert_episode
     from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
@@ -99,6 +100,8 @@ def record_suite_report(
     if isinstance(resolution, bool) or not isinstance(resolution, int) or resolution <= 0:
         raise ValueError(f"--resolution must be a positive int (pixels per side, e.g. 96), got {resolution!r}.")
     parse_events(events, field="--events")
+    if privileged_teacher and not teacher:
+        raise ValueError("--privileged-teacher changes the teacher data, which --no-teacher skips; drop one of them.")
     root = prepare_root(root, overwrite)
     env = EvoSceneFetchEnv(
         task, resolution=resolution, randomized=randomized, episode_length=episode_length, events=events,
@@ -114,7 +117,7 @@ def record_suite_report(
             def on_step(obs, act, info):
                 add(suite_frame(obs, act))
                 if teacher:
-                    pending.append(teacher_frame(env.teacher_frame()))
+                    pending.append(teacher_frame(env.teacher_frame(privileged=privileged_teacher)))
 
             ok, _ = run_expert_episode(env, s, on_step)
             return ok
@@ -122,7 +125,7 @@ def record_suite_report(
         def on_saved(episode_index: int, first_index: int, n: int) -> None:
             write_episode_events(root, episode_index, env.episode_events.events, env.task_obj.episode_facts())
             if teacher:
-                write_episode(root, episode_index, first_index, pending)
+                write_episode(root, episode_index, first_index, pending, privileged=privileged_teacher)
 
         try:
             return record_episodes(
@@ -149,11 +152,12 @@ def record_suite(
     events: str = "",
     reobserve_steps: int | None = None,
     msaa_samples: int = MSAA_SAMPLES,
+    privileged_teacher: bool = False,
 ) -> Path:
     """Record ``episodes`` successful expert episodes of ``task``; returns the dataset root."""
     report = record_suite_report(
         root, repo_id, task, episodes, seed, randomized, resolution, overwrite, teacher, episode_length, events,
-        reobserve_steps, msaa_samples,
+        reobserve_steps, msaa_samples, privileged_teacher,
     )
     logger.info(report.summary())
     return report.root
@@ -175,12 +179,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--reobserve-steps", type=int, default=None, help="memory tasks: steps per policy call (4)")
     p.add_argument("--msaa-samples", type=int, default=MSAA_SAMPLES,
                    help="anti-aliasing samples per pixel (0: about 2x faster; evaluate with the same --env.msaa_samples)")
+    p.add_argument("--privileged-teacher", action="store_true",
+                   help="teacher depth from the simulator's full scene (occluders removed), so the Geometric Anchor's "
+                        "targets include occluded objects; this goes beyond the paper, whose teachers see the images")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         report = record_suite_report(
             a.root, a.repo_id, a.task, a.episodes, a.seed, a.randomized, a.resolution, a.overwrite,
-            not a.no_teacher, a.episode_length, a.events, a.reobserve_steps, a.msaa_samples,
+            not a.no_teacher, a.episode_length, a.events, a.reobserve_steps, a.msaa_samples, a.privileged_teacher,
         )  # fmt: skip
     except (FileExistsError, ValueError) as e:
         p.error(str(e))

@@ -23,7 +23,13 @@ def teacher_data_dir(root: str | Path) -> Path:
     return Path(root) / TEACHER_DATA_DIR
 
 
-def write_episode(root: str | Path, episode_index: int, first_index: int, frames: list[dict[str, np.ndarray]]) -> Path:
+# What the teacher's depth saw, in each episode file's metadata: "cameras" (the policy's own scene) or
+# "privileged" (the simulator's full scene: occluders removed, see EvoSceneFetchEnv.teacher_frame).
+TEACHER_VIEW_KEY = "teacher_view"
+
+
+def write_episode(root: str | Path, episode_index: int, first_index: int, frames: list[dict[str, np.ndarray]],
+                  privileged: bool = False) -> Path:
     """One episode's teacher frames, in recording order, as frames ``first_index ...`` of the dataset."""
     if not frames:
         raise ValueError(f"episode {episode_index} has no teacher frames to write")
@@ -32,8 +38,17 @@ def write_episode(root: str | Path, episode_index: int, first_index: int, frames
     tensors["episode_index"] = torch.full((len(frames),), episode_index, dtype=torch.long)
     path = teacher_data_dir(root) / f"episode_{episode_index:06d}.safetensors"
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path))
+    save_file(tensors, str(path), metadata={TEACHER_VIEW_KEY: "privileged" if privileged else "cameras"})
     return path
+
+
+def teacher_view(root: str | Path) -> str | None:
+    """"cameras" or "privileged" (see TEACHER_VIEW_KEY) for a recording's teacher data; None without any."""
+    files = sorted(teacher_data_dir(root).glob("episode_*.safetensors"))
+    if not files:
+        return None
+    with safe_open(str(files[0]), framework="pt") as f:
+        return (f.metadata() or {}).get(TEACHER_VIEW_KEY, "cameras")
 
 
 def available_keys(root: str | Path) -> set[str]:

@@ -12,6 +12,7 @@ import os
 import atexit
 import tempfile
 import weakref
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -312,6 +313,18 @@ class FetchScene(MujocoFetchEnv):
         self._check_object(name)
         geoms = np.flatnonzero(self.model.geom_bodyid == self.model.body(name).id)
         self.model.geom_rgba[geoms, 3] = self._shown_alpha[geoms] if visible else 0.0
+
+    @contextmanager
+    def without(self, name: str):
+        """The scene with one object's geoms made invisible for the duration (restored after, shown or not)."""
+        self._check_object(name)
+        geoms = np.flatnonzero(self.model.geom_bodyid == self.model.body(name).id)
+        alpha = self.model.geom_rgba[geoms, 3].copy()
+        self.model.geom_rgba[geoms, 3] = 0.0
+        try:
+            yield
+        finally:
+            self.model.geom_rgba[geoms, 3] = alpha
 
     def object_xy(self, name: str) -> np.ndarray:
         self._check_object(name)

@@ -18,6 +18,7 @@ and ``env.task_obj`` for the scripted experts; it is never part of the observati
 from __future__ import annotations
 
 import os
+from contextlib import nullcontext
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -27,6 +28,7 @@ from gymnasium import spaces  # noqa: E402
 
 from lerobot_evoscene.data.keys import STATE_DIM, VIEWS  # noqa: E402
 from lerobot_evoscene.envs.events import (  # noqa: E402
+    OCCLUDER,
     EpisodeEvents,
     Event,
     check_targets,
@@ -151,15 +153,20 @@ class EvoSceneFetchEnv(gym.Env):
                     pixels[v] = np.zeros_like(pixels[v])
         return {"pixels": pixels, "agent_pos": self.scene.proprio()}
 
-    def teacher_frame(self) -> dict[str, dict[str, np.ndarray]]:
+    def teacher_frame(self, privileged: bool = False) -> dict[str, dict[str, np.ndarray]]:
         """Per view: ``depth`` (R, R) float32 m, ``intrinsics`` (3, 3) and ``extrinsics`` (4, 4) float32.
 
-        Conventions are documented in ``lerobot_evoscene.data.keys``.
+        Conventions are documented in ``lerobot_evoscene.data.keys``. ``privileged``: the depth is rendered from
+        the simulator's full scene, without the occluder an ``occlude`` event dropped, so what lies under it
+        (still there, unseen by the policy's cameras) shows in the teacher's depth.
         """
         data = self.scene.data
+        occluded = privileged and OCCLUDER in self.scene.spec.object_names()
+        with self.scene.without(OCCLUDER) if occluded else nullcontext():
+            depth = {v: self.camera.depth(data, v) for v in VIEWS}
         return {
             v: {
-                "depth": self.camera.depth(data, v),
+                "depth": depth[v],
                 "intrinsics": self.camera.intrinsics(v),
                 "extrinsics": self.camera.extrinsics(data, v),
             }
