@@ -79,6 +79,9 @@ class EvoSceneConfig(PreTrainedConfig):
     # How the unrolled write-back ẑ^(k_K) is computed with its gradient: "one_step" one Euler step from noise,
     # "euler" all num_inference_steps steps (the deployed integration).
     bptt_write_back: str = "one_step"
+    # Early re-planning (lerobot_evoscene/replanning.py, beyond the paper): > 0 re-observes at the key frames inside
+    # the executed horizon and drops the queue when the prior mismatch exceeds this value. 0: off.
+    replan_mismatch: float = 0.0
     # Real-time chunking guidance (LeRobot's RTCConfig); lerobot-rollout's RTC engine sets it. None: off.
     rtc_config: RTCConfig | None = None
 
@@ -197,6 +200,11 @@ class EvoSceneConfig(PreTrainedConfig):
         self._check_choice("prior_mode", PRIOR_MODES)
         self._check_choice("train_prior_mode", TRAIN_PRIOR_MODES)
         self._check_choice("bptt_write_back", BPTT_WRITE_BACKS)
+        if self.replan_mismatch < 0:
+            raise EvoSceneConfigError(
+                f"`replan_mismatch` must be >= 0 (0 = off), got {self.replan_mismatch}; the prior mismatch is a mean "
+                "squared distance (0 = the observation agreed with the prediction, about 2 = unrelated scenes)."
+            )
         if self.bptt_chunks < 2:
             raise EvoSceneConfigError(
                 f"`bptt_chunks` must be >= 2 (got {self.bptt_chunks}): an unroll of one control call has no "

@@ -21,6 +21,7 @@ from lerobot_evoscene.model.inputs import EvoSceneInputError, ModelInputs, parse
 from lerobot_evoscene.model.lingbot_init import LingbotInitReport, init_from_lingbot, lingbot_checkpoint_files
 from lerobot_evoscene.model.scene_prefix import standardize
 from lerobot_evoscene.model.training_noise import SampleNoise
+from lerobot_evoscene.replanning import MismatchReplanner, prior_mismatch
 from lerobot_evoscene.scene_prior_store import STORE_FILE, ScenePriorStore
 from lerobot_evoscene.scene_state import RecurrentSceneState
 import lerobot_evoscene.processor_evoscene  # noqa: F401  registers the tokenizer step for checkpoint reloads
@@ -32,13 +33,6 @@ from lerobot_evoscene.model.tokenizer import (
 )
 
 logger = logging.getLogger(__name__)
-
-
-def prior_mismatch(s_p: Tensor, prior: Tensor) -> Tensor:
-    """(B,) how far this chunk's observation moved the scene from the prior it started from: the mean squared
-    difference between the standardized s_p and the (standardized) written-back prior. 0: the observation
-    agreed with what the previous chunk predicted; about 2: unrelated scenes."""
-    return ((standardize(s_p.float()) - prior.float()) ** 2).mean(dim=(1, 2))
 
 
 TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
@@ -88,6 +82,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         self._train_noise = SampleNoise(torch.initial_seed())
         self._prior_store = ScenePriorStore()
         self._scene_state = RecurrentSceneState(config.key_frame_offsets, config.chunk_size, config.n_action_steps)
+        self._replanner = MismatchReplanner(config.replan_mismatch, config.key_frame_offsets, config.n_action_steps)
         self.init_rtc_processor()
         self.reset()
 
@@ -120,6 +115,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         # corrected scene s_p (B, N_prior, D).
         self.last_chunk_info: dict = {"prior_mismatch": None, "executed_steps": None, "s_p": None}
         self._scene_state.reset()
+        self._replanner.reset()
 
     @property
     def scene_prior(self) -> Tensor | None:
@@ -218,13 +214,34 @@ class EvoScenePolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise=None, **kwargs) -> Tensor:
-        if not self._queue:
-            # The queue ran dry, so exactly n_action_steps actions of the last chunk were executed.
-            actions = self.predict_action_chunk(batch, noise=noise, executed_steps=self.config.n_action_steps)
+        replan = self._queue and self._replanner.due() and self._observation_disagrees(batch)
+        if not self._queue or replan:
+            # The queue ran dry (n_action_steps actions ran), or re-planning cut it after `executed` of them.
+            executed = self._replanner.executed if replan else self.config.n_action_steps
+            self._queue.clear()
+            actions = self.predict_action_chunk(batch, noise=noise, executed_steps=executed)
             self._queue.extend(actions[:, : self.config.n_action_steps].transpose(0, 1))
+            self._replanner.planned()
         else:
             self._scene_state.check_batch_size(self._inputs(batch, training=False).batch_size)
+        self._replanner.popped()
         return self._queue.popleft()
+
+    def _observation_disagrees(self, batch: dict[str, Tensor]) -> bool:
+        """Early re-planning's check (lerobot_evoscene/replanning.py): the observation corrects the scene the
+        running chunk predicted for this step; True when it moved it past `replan_mismatch`."""
+        if self.config.prior_mode != "recurrent":
+            return False
+        predicted = self._scene_state.peek_prior(self._replanner.executed)
+        if predicted is None:
+            return False
+        inp = self._inputs(batch, training=False)
+        s_p = self.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, predicted).s_p
+        if not self._replanner.should_replan(s_p, predicted):
+            return False
+        logger.info("re-planning after %d of %d actions: prior mismatch %.3f > %.3f", self._replanner.executed,
+                    self.config.n_action_steps, float(self._replanner.last_mismatch.max()), self._replanner.threshold)
+        return True
 
     # --- training ----------------------------------------------------------------------------------
     def _frame_keys(self, batch: dict | None, b: int) -> tuple[Tensor, Tensor]:

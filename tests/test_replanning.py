@@ -1,0 +1,65 @@
+"""Early re-planning on prior mismatch: off by default (one prefix pass per chunk), checks only at key frames
+inside the executed horizon, keeps the chunk when the observation agrees, and re-plans from the predicted scene
+at the step it checked when it does not."""
+
+import pytest
+import torch
+from helpers import fixed_noise, make_batch, tiny_config
+
+from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
+from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+
+STEPS = 8  # n_action_steps of the tiny config; key frames at 3, 6, 8
+
+
+def rollout(threshold: float, prior_mode: str = "recurrent", steps: int = 2 * STEPS):
+    torch.manual_seed(0)
+    p = EvoScenePolicy(tiny_config(replan_mismatch=threshold, prior_mode=prior_mode))
+    p.eval()
+    prefixes, chunks = [], []
+    encode, predict = p.model.encode_prefix, p.predict_action_chunk
+
+    def counting_encode(*a, **k):
+        prefixes.append(len(chunks))
+        return encode(*a, **k)
+
+    def counting_predict(*a, **k):
+        chunks.append(k.get("executed_steps"))
+        return predict(*a, **k)
+
+    p.model.encode_prefix, p.predict_action_chunk = counting_encode, counting_predict
+    actions = [p.select_action(make_batch(p.config, b=2, seed=t, with_actions=False), noise=fixed_noise(p, 2))
+               for t in range(steps)]
+    return p, torch.stack(actions), prefixes, chunks
+
+
+def test_off_by_default_one_prefix_pass_per_chunk():
+    p, _, prefixes, chunks = rollout(0.0)
+    assert p.config.replan_mismatch == 0.0 and len(chunks) == 2 and len(prefixes) == 2
+    assert p._replanner.check_at == {3, 6}  # the key frames before the queue runs dry
+
+
+def test_an_agreeing_observation_keeps_the_chunk():
+    _, off, _, off_chunks = rollout(0.0)
+    p, high, prefixes, chunks = rollout(1e9)
+    torch.testing.assert_close(high, off)  # same actions: nothing was re-planned
+    assert chunks == off_chunks and p._replanner.replans == 0
+    # Every chunk predicted its scenes (the first one too, from its cold start): checks at steps 3 and 6 of each.
+    assert p._replanner.checks == 4 and len(prefixes) == 2 + 4
+
+
+def test_a_disagreeing_observation_replans_from_the_scene_predicted_for_that_step():
+    p, low, _, chunks = rollout(1e-12, steps=7)
+    # The first chunk at step 0, then every check re-plans: after 3 of its actions, and 3 into the new chunk.
+    assert chunks == [STEPS, 3, 3] and p._replanner.replans == 2
+    assert p.last_chunk_info["executed_steps"] == 3
+    _, off, _, _ = rollout(0.0, steps=7)
+    torch.testing.assert_close(low[:3], off[:3])
+    assert not torch.allclose(low[3], off[3])
+
+
+def test_cold_prior_never_checks_and_bad_thresholds_are_refused():
+    p, _, prefixes, chunks = rollout(1e-12, prior_mode="cold")
+    assert len(chunks) == 2 and len(prefixes) == 2 and p._replanner.checks == 0
+    with pytest.raises(EvoSceneConfigError, match="replan_mismatch"):
+        tiny_config(replan_mismatch=-1.0)
