@@ -173,6 +173,36 @@ def checkpoint_params(ckpt: Path) -> int:
         return sum(math.prod(f.get_slice(k).get_shape()) for k in f.keys())
 
 
+def train_once(s: Settings, row: Row, data: Path, name: str, seed: int, train_dir: Path) -> dict:
+    """lerobot-train of one row into `train_dir`, unless its `train.json` (beside it) says it ran: the command,
+    wall time, mean update and data seconds per step, parameters."""
+    timing = train_dir.parent / "train.json"
+    if timing.is_file():
+        return json.loads(timing.read_text())
+    if train_dir.exists():  # an interrupted run: lerobot-train refuses an existing folder without --resume
+        import shutil
+
+        shutil.rmtree(train_dir)
+    args = train_args(s, row, data, name, seed, train_dir)
+    prepare_teachers(row, args, data, name)
+    log = train_dir.parent / "train.log"
+    wall = run([BIN / "lerobot-train", *args], log)
+    windows = [(float(u), float(d)) for u, d in LOG.findall(log.read_text())][1:]
+    info = {"train_wall_s": round(wall, 1), "command": "lerobot-train " + " ".join(str(a) for a in args),
+            "updt_s": round(statistics.mean(u for u, _ in windows), 4) if windows else None,
+            "data_s": round(statistics.mean(d for _, d in windows), 4) if windows else None,
+            "params": checkpoint_params(train_dir / "checkpoints" / "last" / "pretrained_model")}
+    timing.write_text(json.dumps(info, indent=2))
+    return info
+
+
+def read_successes(eval_dir: Path) -> dict:
+    """One lerobot-eval run's per-episode successes (in episode order, so two runs pair up), n and rate."""
+    info = json.loads((eval_dir / "eval_info.json").read_text())
+    successes = [bool(x) for x in info["per_task"][0]["metrics"]["successes"]]
+    return {"successes": successes, "n": len(successes), "pc_success": info["overall"]["pc_success"]}
+
+
 def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
     from lerobot_evoscene.envs.tasks import make_task
     from lerobot_evoscene.tools.demo import run_side_by_side
@@ -189,35 +219,16 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
     trained_by = row.eval_of or row_name
     train_dir = s.out / name / trained_by / f"seed{seed}" / "train"
     ckpt = train_dir / "checkpoints" / "last" / "pretrained_model"
-    timing = train_dir.parent / "train.json"
-    if not timing.is_file():
-        if row.eval_of:
-            raise SystemExit(f"row {row_name!r} evaluates the {row.eval_of!r} checkpoint: run that row first "
-                             f"(put it before {row_name!r} in --rows).")
-        if train_dir.exists():  # an interrupted run: lerobot-train refuses an existing folder without --resume
-            import shutil
-
-            shutil.rmtree(train_dir)
-        args = train_args(s, ROWS[trained_by], data, name, seed, train_dir)
-        prepare_teachers(ROWS[trained_by], args, data, name)
-        wall = run([BIN / "lerobot-train", *args], train_dir.parent / "train.log")
-        windows = [(float(u), float(d)) for u, d in LOG.findall((train_dir.parent / "train.log").read_text())][1:]
-        timing.write_text(json.dumps({
-            "train_wall_s": round(wall, 1), "command": "lerobot-train " + " ".join(str(a) for a in args),
-            "updt_s": round(statistics.mean(u for u, _ in windows), 4) if windows else None,
-            "data_s": round(statistics.mean(d for _, d in windows), 4) if windows else None,
-            "params": checkpoint_params(ckpt)}, indent=2))
-    train = json.loads(timing.read_text())
+    if row.eval_of and not (train_dir.parent / "train.json").is_file():
+        raise SystemExit(f"row {row_name!r} evaluates the {row.eval_of!r} checkpoint: run that row first "
+                         f"(put it before {row_name!r} in --rows).")
+    train = train_once(s, ROWS[trained_by], data, name, seed, train_dir)
     runs = {"trained": 0.0, "blind": 1.0}
     todo = {k: (eval_command(s, cell, ckpt, folder / f"eval_{k}", d, row.eval_args), folder / f"eval_{k}.log")
             for k, d in runs.items() if not (folder / f"eval_{k}" / "eval_info.json").is_file()}
     if todo:
         run_side_by_side(todo, env=ENV)
-    evals = {}
-    for k in runs:
-        info = json.loads((folder / f"eval_{k}" / "eval_info.json").read_text())
-        successes = [bool(x) for x in info["per_task"][0]["metrics"]["successes"]]
-        evals[k] = {"successes": successes, "n": len(successes), "pc_success": info["overall"]["pc_success"]}
+    evals = {k: read_successes(folder / f"eval_{k}") for k in runs}
     result = {"task": name, "suite_task": cell.task, "randomized": cell.randomized, "row": row_name,
               "row_note": row.note, "seed": seed, "steps": s.steps, "batch_size": s.batch_size,
               "episodes_recorded": s.episodes, "eval_seed": s.eval_seed, "chance": make_task(cell.task).chance,
@@ -285,6 +296,16 @@ def parse_list(text: str, known: dict, what: str) -> list[str]:
     return names
 
 
+def add_budget_args(p: argparse.ArgumentParser, steps: int) -> None:
+    """What every cell of a runner shares: its training and evaluation budget, and `--report`."""
+    p.add_argument("--steps", type=int, default=steps, help="lerobot-train steps of every cell")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--eval-seed", type=int, default=5000)
+    p.add_argument("--train-arg", action="append", default=[], help="extra lerobot-train argument for every cell")
+    p.add_argument("--report", action="store_true", help="only write the tables of the cells done so far")
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True)
@@ -292,12 +313,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rows", default="baseline,geo,prior,act,diffusion", help=f"comma-separated, from {list(ROWS)}")
     p.add_argument("--seeds", default="0,1")
     p.add_argument("--episodes", type=int, default=400, help="recorded demonstrations per task")
-    p.add_argument("--steps", type=int, default=3000, help="lerobot-train steps of every cell")
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--eval-episodes", type=int, default=50)
-    p.add_argument("--eval-seed", type=int, default=5000)
-    p.add_argument("--train-arg", action="append", default=[], help="extra lerobot-train argument for every cell")
-    p.add_argument("--report", action="store_true", help="only write the tables of the cells done so far")
+    add_budget_args(p, steps=3000)
     a = p.parse_args(argv)
     out = a.out.resolve()
     if a.report:

@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
-import statistics
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,27 +77,6 @@ def record(out: Path, task: str, episodes: int, msaa: int, cue_visible: bool, pr
     return root
 
 
-def train(s: evidence.Settings, task: str, mode: Mode, data: Path, seed: int, folder: Path) -> dict:
-    train_dir = folder / "train"
-    timing = folder / "train.json"
-    if timing.is_file():
-        return json.loads(timing.read_text())
-    if train_dir.exists():  # an interrupted run: lerobot-train refuses an existing folder without --resume
-        shutil.rmtree(train_dir)
-    row = evidence.Row(preset=PRESET, train_args=mode.train_args)
-    args = evidence.train_args(s, row, data, task, seed, train_dir)
-    evidence.prepare_teachers(row, args, data, task)
-    wall = evidence.run([evidence.BIN / "lerobot-train", *args], folder / "train.log")
-    windows = [(float(u), float(d)) for u, d in evidence.LOG.findall((folder / "train.log").read_text())][1:]
-    ckpt = train_dir / "checkpoints" / "last" / "pretrained_model"
-    result = {"train_wall_s": round(wall, 1), "command": "lerobot-train " + " ".join(str(a) for a in args),
-              "updt_s": round(statistics.mean(u for u, _ in windows), 4) if windows else None,
-              "data_s": round(statistics.mean(d for _, d in windows), 4) if windows else None,
-              "params": evidence.checkpoint_params(ckpt)}
-    timing.write_text(json.dumps(result, indent=2))
-    return result
-
-
 def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: Path | None, msaa: int,
              privileged: bool = False) -> dict:
     from lerobot_evoscene.envs.tasks import make_task
@@ -115,7 +92,8 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
     folder.mkdir(parents=True, exist_ok=True)
     if mode.cue_visible or data is None:
         data = record(s.out, task, s.episodes, msaa, mode.cue_visible, privileged)
-    train_info = train(s, task, mode, data, seed, folder)
+    train_info = evidence.train_once(s, evidence.Row(preset=PRESET, train_args=mode.train_args), data, task, seed,
+                                     folder / "train")
     ckpt = folder / "train" / "checkpoints" / "last" / "pretrained_model"
     cell = evidence.Cell(task, True)
     always = (f"--env.msaa_samples={msaa}",)
@@ -131,11 +109,7 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
                       folder / f"eval_{name}.log")
     if todo:
         run_side_by_side(todo, env=evidence.ENV)
-    evals = {}
-    for name in EVALS:
-        info = json.loads((folder / f"eval_{name}" / "eval_info.json").read_text())
-        successes = [bool(x) for x in info["per_task"][0]["metrics"]["successes"]]
-        evals[name] = {"successes": successes, "n": len(successes), "pc_success": info["overall"]["pc_success"]}
+    evals = {name: evidence.read_successes(folder / f"eval_{name}") for name in EVALS}
     result = {"task": task, "mode": mode_name, "mode_note": mode.note, "train_args": list(mode.train_args),
               "seed": seed, "steps": s.steps, "batch_size": s.batch_size, "data": str(data),
               "eval_seed": s.eval_seed, "msaa_samples": msaa, "privileged_teacher": privileged, "chance": make_task(task).chance, "train": train_info,
@@ -198,12 +172,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--msaa-samples", type=int, default=0, help="render anti-aliasing, recording and evaluation")
     p.add_argument("--privileged-teacher", action="store_true",
                    help="record with the simulator's full-scene teacher depth (occluders removed; beyond the paper)")
-    p.add_argument("--steps", type=int, default=1500, help="lerobot-train steps of every mode")
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--eval-episodes", type=int, default=50)
-    p.add_argument("--eval-seed", type=int, default=5000)
-    p.add_argument("--train-arg", action="append", default=[], help="extra lerobot-train argument for every mode")
-    p.add_argument("--report", action="store_true", help="only write the table of the cells done so far")
+    evidence.add_budget_args(p, steps=1500)
     a = p.parse_args(argv)
     out = a.out.resolve()
     if a.report:

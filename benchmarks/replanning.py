@@ -115,8 +115,7 @@ def main(argv: list[str] | None = None) -> None:
             (out / name).mkdir(parents=True, exist_ok=True)
         run_side_by_side(jobs)
         for key, (_, log) in jobs.items():
-            info = json.loads((out / key / "eval_info.json").read_text())
-            successes = [bool(x) for x in info["per_task"][0]["metrics"]["successes"]]
+            successes = evidence.read_successes(out / key)["successes"]
             k, n = sum(successes), len(successes)
             lo, hi = wilson_interval(k, n)
             results[key] = {"pc": round(100 * k / n, 1), "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)],

@@ -63,17 +63,21 @@ def test_each_call_cuts_its_own_frame_and_actions():
         assert valid.tolist() == [i < 2, i < 2]
 
 
+def last_call_pixel_grad(p):
+    """Gradient at every frame's pixels of an unroll whose last call alone is inside the episode (so any
+    gradient at earlier frames came through the written-back priors), and the logs."""
+    batch = window(p.config, [10, 20], [0, 0], pad_calls=(0, 1))
+    batch[f"{ACTION}_is_pad"][:] = False
+    key = p.config.image_keys[0]
+    batch[key].requires_grad_(True)
+    loss, logs = p.forward(batch)
+    loss.backward()
+    return batch[key].grad, logs
+
+
 def test_a_later_calls_loss_reaches_the_first_frame_through_the_written_back_prior():
     for write in ("one_step", "euler"):
-        p = build(bptt_write_back=write)
-        # Only the last call is inside the episode: any gradient at frame t's pixels came through the priors.
-        batch = window(p.config, [10, 20], [0, 0], pad_calls=(0, 1))
-        batch[f"{ACTION}_is_pad"][:] = False
-        key = p.config.image_keys[0]
-        batch[key].requires_grad_(True)
-        loss, logs = p.forward(batch)
-        loss.backward()
-        grad = batch[key].grad
+        grad, logs = last_call_pixel_grad(build(bptt_write_back=write))
         assert grad[:, 0].abs().sum() > 0, write  # frame t, two calls back
         assert grad[:, 1].abs().sum() > 0, write
         assert logs["bptt_calls"] == 1.0
@@ -83,16 +87,10 @@ def test_without_the_carried_graph_the_first_frame_gets_no_gradient(monkeypatch)
     """The same unroll with each write-back detached: the property above is the unroll's doing."""
     import lerobot_evoscene.truncated_bptt as bptt
 
-    p = build()
     real = bptt.write_back
     monkeypatch.setattr(bptt, "write_back", lambda *a: real(*a).detach())
-    batch = window(p.config, [10, 20], [0, 0], pad_calls=(0, 1))
-    batch[f"{ACTION}_is_pad"][:] = False
-    key = p.config.image_keys[0]
-    batch[key].requires_grad_(True)
-    loss, _ = p.forward(batch)
-    loss.backward()
-    assert batch[key].grad[:, 0].abs().sum() == 0
+    grad, _ = last_call_pixel_grad(build())
+    assert grad[:, 0].abs().sum() == 0
 
 
 def test_calls_past_the_episode_end_carry_no_loss():
