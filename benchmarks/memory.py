@@ -11,7 +11,9 @@ configuration_evoscene.py). Every checkpoint then runs `lerobot-eval` four times
   - recurrent:          as deployed, the written-back prior carried from call to call;
   - cold_prior:         `--policy.prior_mode=cold`: every call starts from the first-chunk prior (no memory);
   - dropped_after_cue:  recurrent, with every view black from the step the cue goes out (`drop_views@cue`);
-  - blind:              every view dropped at every step (`--env.view_dropout=1.0`).
+  - blind:              every view dropped at every step (`--env.view_dropout=1.0`);
+  - donor_prior:        recurrent, but each episode's chunks start from another episode's carried prior at the
+                        same step (the paper's donor-prior test, lerobot_evoscene/prior_donor.py).
 
 The `cue_visible` mode is the learned ceiling: its own recording and every evaluation keep the cue in view
 (`show:cue@cue`), so the task needs no memory. A cell (`<out>/<task>/<mode>/seed<k>/cell.json`) that exists is
@@ -61,7 +63,10 @@ EVALS: dict[str, tuple[float, tuple[str, ...]]] = {
     "cold_prior": (0.0, ("--policy.prior_mode=cold",)),
     "dropped_after_cue": (0.0, ("--env.events=drop_views@cue",)),
     "blind": (1.0, ()),
+    "donor_prior": (0.0, ("--policy.prior_source=donor",)),
 }
+# Paired over the same episodes in the report: (name, against)
+PAIRS = (("recurrent", "cold_prior"), ("recurrent", "donor_prior"))
 
 
 def record(out: Path, task: str, episodes: int, msaa: int, cue_visible: bool, privileged: bool) -> Path:
@@ -85,7 +90,7 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
     mode = MODES[mode_name]
     folder = s.out / task / mode_name / f"seed{seed}"
     result_file = folder / "cell.json"
-    if result_file.is_file():
+    if result_file.is_file() and set(json.loads(result_file.read_text())["evals"]) >= set(EVALS):
         print(f"[{task} / {mode_name} / seed {seed}] done before, kept", flush=True)
         return json.loads(result_file.read_text())
     print(f"[{task} / {mode_name} / seed {seed}] {mode.note}", flush=True)
@@ -134,10 +139,13 @@ def report(out: Path) -> dict:
             lo, hi = wilson_interval(k, e["n"])
             entry[name] = {"pc": round(100 * k / e["n"], 1), "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)],
                            "n": e["n"]}
-        pairs = list(zip(c["evals"]["recurrent"]["successes"], c["evals"]["cold_prior"]["successes"], strict=True))
-        won, lost = sum(a and not b for a, b in pairs), sum(b and not a for a, b in pairs)
-        entry["recurrent_vs_cold_prior"] = {"diff_pc": round(100 * (won - lost) / len(pairs), 1), "won": won,
-                                            "lost": lost, "sign_test_p": round(evidence.sign_test_p(won, lost), 4)}
+        for name, other in PAIRS:
+            if other not in c["evals"]:
+                continue
+            pairs = list(zip(c["evals"][name]["successes"], c["evals"][other]["successes"], strict=True))
+            won, lost = sum(a and not b for a, b in pairs), sum(b and not a for a, b in pairs)
+            entry[f"{name}_vs_{other}"] = {"diff_pc": round(100 * (won - lost) / len(pairs), 1), "won": won,
+                                           "lost": lost, "sign_test_p": round(evidence.sign_test_p(won, lost), 4)}
         rows.append(entry)
     result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows), 1)}
     (out / "report.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -145,16 +153,20 @@ def report(out: Path) -> dict:
     def pc(e):
         return f"{e['pc']:.0f}% ({e['wilson_95_pc'][0]:.0f}-{e['wilson_95_pc'][1]:.0f})"
 
+    def vs(r, key):
+        d = r.get(key)
+        return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, p={d['sign_test_p']:.3f})" if d else "-"
+
     print("| task | training prior | seed | steps | recurrent | cold prior | views dropped after cue | all views "
-          "dropped | recurrent - cold (won/lost, p) | chance | training | step |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "dropped | donor prior | recurrent - cold (won/lost, p) | recurrent - donor | chance | training | step |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        d = r["recurrent_vs_cold_prior"]
         step = f"{r['updt_s']:.2f} s" if r["updt_s"] else "-"
+        donor = pc(r["donor_prior"]) if "donor_prior" in r else "-"
         print(f"| {r['task']} | {r['mode']} | {r['seed']} | {r['steps']} | {pc(r['recurrent'])} | "
-              f"{pc(r['cold_prior'])} | {pc(r['dropped_after_cue'])} | {pc(r['blind'])} | {d['diff_pc']:+.0f} pts "
-              f"({d['won']}/{d['lost']}, p={d['sign_test_p']:.3f}) | {r['chance_pc']:.0f}% | {r['train_min']:.1f} min "
-              f"| {step} |")
+              f"{pc(r['cold_prior'])} | {pc(r['dropped_after_cue'])} | {pc(r['blind'])} | {donor} | "
+              f"{vs(r, 'recurrent_vs_cold_prior')} | {vs(r, 'recurrent_vs_donor_prior')} | {r['chance_pc']:.0f}% | "
+              f"{r['train_min']:.1f} min | {step} |")
     print(f"total training: {result['total_train_min']:.1f} min")
     return result
 

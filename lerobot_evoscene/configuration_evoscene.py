@@ -14,6 +14,8 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
+from lerobot_evoscene.prior_donor import PRIOR_SOURCES
+
 BACKBONE_FAMILIES = ("qwen2_5_vl",)
 PRIOR_MODES = ("recurrent", "cold")
 TRAIN_PRIOR_MODES = ("cold", "warm", "stored", "bptt")
@@ -82,6 +84,10 @@ class EvoSceneConfig(PreTrainedConfig):
     # Early re-planning (lerobot_evoscene/replanning.py, beyond the paper): > 0 re-observes at the key frames inside
     # the executed horizon and drops the queue when the prior mismatch exceeds this value. 0: off.
     replan_mismatch: float = 0.0
+    # The prior-content test (lerobot_evoscene/prior_donor.py, evaluation only): "donor" starts each row's chunk from
+    # another episode's carried prior; `donor_view` also takes that camera's frame from it. "own": as deployed.
+    prior_source: str = "own"
+    donor_view: str = ""
     # Real-time chunking guidance (LeRobot's RTCConfig); lerobot-rollout's RTC engine sets it. None: off.
     rtc_config: RTCConfig | None = None
 
@@ -200,6 +206,12 @@ class EvoSceneConfig(PreTrainedConfig):
         self._check_choice("prior_mode", PRIOR_MODES)
         self._check_choice("train_prior_mode", TRAIN_PRIOR_MODES)
         self._check_choice("bptt_write_back", BPTT_WRITE_BACKS)
+        self._check_choice("prior_source", PRIOR_SOURCES)
+        if self.prior_source == "donor" and self.prior_mode != "recurrent":
+            raise EvoSceneConfigError(
+                "`prior_source`=\"donor\" swaps the carried prior between episodes, but `prior_mode`="
+                f"{self.prior_mode!r} carries none; set prior_mode=\"recurrent\" with it."
+            )
         if self.replan_mismatch < 0:
             raise EvoSceneConfigError(
                 f"`replan_mismatch` must be >= 0 (0 = off), got {self.replan_mismatch}; the prior mismatch is a mean "
@@ -394,6 +406,11 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 f"`views` asks for cameras {missing} that the dataset/env does not provide; available cameras: "
                 f"{available}. Fix --policy.views or rename the dataset keys with --rename_map."
+            )
+        if self.donor_view and not any(k.endswith(f".{self.donor_view}") for k in self.image_keys):
+            raise EvoSceneConfigError(
+                f"`donor_view`={self.donor_view!r} names no camera of this policy; its cameras are {self.image_keys} "
+                "(give the last part, e.g. head)."
             )
         if self.robot_state_feature is None:
             raise EvoSceneConfigError(

@@ -21,6 +21,7 @@ from lerobot_evoscene.model.inputs import EvoSceneInputError, ModelInputs, parse
 from lerobot_evoscene.model.lingbot_init import LingbotInitReport, init_from_lingbot, lingbot_checkpoint_files
 from lerobot_evoscene.model.scene_prefix import standardize
 from lerobot_evoscene.model.training_noise import SampleNoise
+from lerobot_evoscene.prior_donor import donor_prior, with_donor_view
 from lerobot_evoscene.replanning import MismatchReplanner, prior_mismatch
 from lerobot_evoscene.scene_prior_store import STORE_FILE, ScenePriorStore
 from lerobot_evoscene.scene_state import RecurrentSceneState
@@ -203,6 +204,10 @@ class EvoScenePolicy(PreTrainedPolicy):
         recurrent = self.config.prior_mode == "recurrent"
         prior = ticket.prior if recurrent and ticket.prior is not None else \
             self.model.first_chunk_prior(inp.batch_size)
+        if self.config.donor_view:
+            inp.images = with_donor_view(inp.images, self.image_keys, self.config.donor_view)
+        if self.config.prior_source == "donor" and ticket.prior is not None:
+            prior = donor_prior(prior)
         actions, scene, prefix = self._sample(inp, prior, noise, action_guidance=guidance, with_prefix=True)
         self._scene_state.commit(ticket, scene if recurrent else None, actions)
         carried = recurrent and ticket.prior is not None

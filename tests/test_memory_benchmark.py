@@ -19,6 +19,7 @@ def test_modes_differ_only_in_the_training_prior_and_the_ceiling_keeps_the_cue()
                    for a in mode.train_args), name
     assert memory.MODES["cue_visible"].cue_visible and not memory.MODES["bptt"].cue_visible
     assert memory.EVALS["blind"][0] == 1.0 and "--env.events=drop_views@cue" in memory.EVALS["dropped_after_cue"][1]
+    assert "--policy.prior_source=donor" in memory.EVALS["donor_prior"][1]
 
 
 def _cell(out: Path, mode: str, recurrent: list[bool], cold: list[bool]):
@@ -33,7 +34,7 @@ def _cell(out: Path, mode: str, recurrent: list[bool], cold: list[bool]):
         "task": "remember_side", "mode": mode, "seed": 0, "steps": 10, "chance": 0.5,
         "train": {"train_wall_s": 120.0, "updt_s": 0.5},
         "evals": {"recurrent": ev(recurrent), "cold_prior": ev(cold), "dropped_after_cue": ev(cold),
-                  "blind": ev([False] * n)}}))
+                  "blind": ev([False] * n), "donor_prior": ev(recurrent)}}))
 
 
 def test_report_pairs_recurrent_with_cold_prior_on_the_same_episodes(tmp_path):
@@ -42,6 +43,7 @@ def test_report_pairs_recurrent_with_cold_prior_on_the_same_episodes(tmp_path):
     (c,) = r["cells"]
     assert c["recurrent"]["pc"] == 75.0 and c["cold_prior"]["pc"] == 50.0 and c["chance_pc"] == 50.0
     assert c["recurrent_vs_cold_prior"] == {"diff_pc": 25.0, "won": 2, "lost": 1, "sign_test_p": 1.0}
+    assert c["recurrent_vs_donor_prior"] == {"diff_pc": 0.0, "won": 0, "lost": 0, "sign_test_p": 1.0}
     lo, hi = c["recurrent"]["wilson_95_pc"]
     assert lo < 75.0 < hi and r["total_train_min"] == 2.0
 
