@@ -324,6 +324,9 @@ class RememberSideTask(MemoryTask):
     chance = 0.5
     instruction = "remember the lamp: red means the left pad, blue the right pad; then touch that pad"
     lamp_pos = CueGoalTask.lamp_pos
+    # Twice cue_goal's: at 3 cm the lamp is about 4 px in a 96 px view, and the tiny preset trained on 200
+    # demonstrations reads it no better than blind (benchmarks/results/memory/README.md).
+    lamp_radius = 0.06
     pad_xy = {"left": GRIP_START_XY + [0.04, 0.17], "right": GRIP_START_XY + [0.04, -0.17]}
     side_of = {"red": "left", "blue": "right"}
 
@@ -331,7 +334,7 @@ class RememberSideTask(MemoryTask):
         from lerobot_evoscene.envs.fetch_scene import Lamp, Marker, SceneSpec
 
         pads = tuple(Marker(f"pad_{side}", YELLOW, 0.045) for side in self.pad_xy)
-        return SceneSpec(markers=pads, lamps=(Lamp("cue", self.lamp_pos),))
+        return SceneSpec(markers=pads, lamps=(Lamp("cue", self.lamp_pos, self.lamp_radius),))
 
     def reset(self, scene, rng, randomized):
         self.cue = "red" if rng.uniform() < 0.5 else "blue"
