@@ -125,6 +125,24 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
     return result
 
 
+def success_by_cue(task: str, successes: list[bool], eval_seed: int) -> dict[str, str] | None:
+    """Successes per cue value ("k/n"), the cue replayed from each episode's seed (lerobot-eval seeds episode i
+    with eval_seed + i); a policy that ignores the cue succeeds on one value only."""
+    from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
+
+    env = EvoSceneFetchEnv(task, resolution=16, randomized=True)
+    counts: dict[str, list[int]] = {}
+    for i, ok in enumerate(successes):
+        env.reset(seed=eval_seed + i)
+        if not hasattr(env.task_obj, "cue"):  # occluded_reach: a position, not a cue value
+            env.close()
+            return None
+        k, n = counts.setdefault(env.task_obj.cue, [0, 0])
+        counts[env.task_obj.cue] = [k + int(ok), n + 1]
+    env.close()
+    return {cue: f"{k}/{n}" for cue, (k, n) in sorted(counts.items())}
+
+
 def report(out: Path) -> dict:
     from lerobot_evoscene.tools.success_stats import wilson_interval
 
@@ -139,6 +157,7 @@ def report(out: Path) -> dict:
             lo, hi = wilson_interval(k, e["n"])
             entry[name] = {"pc": round(100 * k / e["n"], 1), "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)],
                            "n": e["n"]}
+        entry["recurrent_by_cue"] = success_by_cue(c["task"], c["evals"]["recurrent"]["successes"], c["eval_seed"])
         for name, other in PAIRS:
             if other not in c["evals"]:
                 continue
@@ -167,6 +186,10 @@ def report(out: Path) -> dict:
               f"{pc(r['cold_prior'])} | {pc(r['dropped_after_cue'])} | {pc(r['blind'])} | {donor} | "
               f"{vs(r, 'recurrent_vs_cold_prior')} | {vs(r, 'recurrent_vs_donor_prior')} | {r['chance_pc']:.0f}% | "
               f"{r['train_min']:.1f} min | {step} |")
+    for r in rows:
+        if r["recurrent_by_cue"]:
+            print(f"{r['task']} / {r['mode']} / seed {r['seed']}: recurrent successes by cue "
+                  + ", ".join(f"{k} {v}" for k, v in r["recurrent_by_cue"].items()))
     print(f"total training: {result['total_train_min']:.1f} min")
     return result
 

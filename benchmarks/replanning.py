@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> None:
     from lerobot_evoscene.tools.success_stats import wilson_interval
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--checkpoint", type=Path, help="required unless --report")
     p.add_argument("--task", default="reach")
     p.add_argument("--randomized", action="store_true")
     p.add_argument("--msaa-samples", type=int, default=0)
@@ -91,8 +91,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval-episodes", type=int, default=50)
     p.add_argument("--eval-seed", type=int, default=5000)
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--report", action="store_true", help="only print the table of --out's replanning.json")
     a = p.parse_args(argv)
     out = a.out.resolve()
+    if a.report:
+        print_table(json.loads((out / "replanning.json").read_text()))
+        return
+    if a.checkpoint is None:
+        p.error("--checkpoint is required (or --report)")
     out.mkdir(parents=True, exist_ok=True)
     conds = conditions(a.move, a.dropout)
     t0 = time.time()
@@ -127,12 +133,23 @@ def main(argv: list[str] | None = None) -> None:
                                for k, v in mismatch.items()},
                "results": results, "wall_min": round((time.time() - t0) / 60, 1)}
     (out / "replanning.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print("| condition | re-planning off | on (threshold %.3f) | re-plans | mismatch median / 90%% |" % threshold)
-    print("|---|---|---|---|---|")
-    for name in conds:
-        off, on, cal = results[f"{name}/off"], results[f"{name}/on"], summary["calibration"][name]
+    print_table(summary)
+
+
+def print_table(summary: dict) -> None:
+    """The off / on table, with on against off paired over the same episodes (sign test)."""
+    print(f"| condition | re-planning off | on (threshold {summary['threshold']:.3f}) | on - off (won/lost, p) | "
+          "re-plans | mismatch median / 90% |")
+    print("|---|---|---|---|---|---|")
+    for name in summary["conditions"]:
+        off, on = summary["results"][f"{name}/off"], summary["results"][f"{name}/on"]
+        cal = summary["calibration"][name]
+        won = sum(b and not a for a, b in zip(off["successes"], on["successes"], strict=True))
+        lost = sum(a and not b for a, b in zip(off["successes"], on["successes"], strict=True))
+        diff = 100 * (won - lost) / len(off["successes"])
         print(f"| {name} | {off['pc']:.0f}% ({off['wilson_95_pc'][0]:.0f}-{off['wilson_95_pc'][1]:.0f}) | "
-              f"{on['pc']:.0f}% ({on['wilson_95_pc'][0]:.0f}-{on['wilson_95_pc'][1]:.0f}) | {on['replans']} | "
+              f"{on['pc']:.0f}% ({on['wilson_95_pc'][0]:.0f}-{on['wilson_95_pc'][1]:.0f}) | {diff:+.0f} pts "
+              f"({won}/{lost}, p={evidence.sign_test_p(won, lost):.2f}) | {on['replans']} | "
               f"{cal['median']:.3f} / {cal['q90']:.3f} |")
     print(f"wall: {summary['wall_min']} min")
 

@@ -31,7 +31,7 @@ def _cell(out: Path, mode: str, recurrent: list[bool], cold: list[bool]):
         return {"successes": s, "n": n, "pc_success": 100 * sum(s) / n, "args": []}
 
     (folder / "cell.json").write_text(json.dumps({
-        "task": "remember_side", "mode": mode, "seed": 0, "steps": 10, "chance": 0.5,
+        "task": "remember_side", "mode": mode, "seed": 0, "steps": 10, "chance": 0.5, "eval_seed": 5000,
         "train": {"train_wall_s": 120.0, "updt_s": 0.5},
         "evals": {"recurrent": ev(recurrent), "cold_prior": ev(cold), "dropped_after_cue": ev(cold),
                   "blind": ev([False] * n), "donor_prior": ev(recurrent)}}))
@@ -44,6 +44,9 @@ def test_report_pairs_recurrent_with_cold_prior_on_the_same_episodes(tmp_path):
     assert c["recurrent"]["pc"] == 75.0 and c["cold_prior"]["pc"] == 50.0 and c["chance_pc"] == 50.0
     assert c["recurrent_vs_cold_prior"] == {"diff_pc": 25.0, "won": 2, "lost": 1, "sign_test_p": 1.0}
     assert c["recurrent_vs_donor_prior"] == {"diff_pc": 0.0, "won": 0, "lost": 0, "sign_test_p": 1.0}
+    # The cue of each episode is replayed from its seed: every episode is counted under its own cue.
+    assert sum(int(v.split("/")[1]) for v in c["recurrent_by_cue"].values()) == 4
+    assert sum(int(v.split("/")[0]) for v in c["recurrent_by_cue"].values()) == 3
     lo, hi = c["recurrent"]["wilson_95_pc"]
     assert lo < 75.0 < hi and r["total_train_min"] == 2.0
 
