@@ -23,6 +23,11 @@ def teacher_data_dir(root: str | Path) -> Path:
     return Path(root) / TEACHER_DATA_DIR
 
 
+def episode_files(root: str | Path) -> list[Path]:
+    """The recording's per-episode teacher files, in episode order."""
+    return sorted(teacher_data_dir(root).glob("episode_*.safetensors"))
+
+
 # What the teacher's depth saw, in each episode file's metadata: "cameras" (the policy's own scene) or
 # "privileged" (the simulator's full scene: occluders removed, see EvoSceneFetchEnv.teacher_frame).
 TEACHER_VIEW_KEY = "teacher_view"
@@ -44,7 +49,7 @@ def write_episode(root: str | Path, episode_index: int, first_index: int, frames
 
 def teacher_view(root: str | Path) -> str | None:
     """"cameras" or "privileged" (see TEACHER_VIEW_KEY) for a recording's teacher data; None without any."""
-    files = sorted(teacher_data_dir(root).glob("episode_*.safetensors"))
+    files = episode_files(root)
     if not files:
         return None
     with safe_open(str(files[0]), framework="pt") as f:
@@ -52,7 +57,7 @@ def teacher_view(root: str | Path) -> str | None:
 
 
 def available_keys(root: str | Path) -> set[str]:
-    files = sorted(teacher_data_dir(root).glob("episode_*.safetensors"))
+    files = episode_files(root)
     if not files:
         return set()
     with safe_open(str(files[0]), framework="pt") as f:
@@ -61,7 +66,7 @@ def available_keys(root: str | Path) -> set[str]:
 
 def read_columns(root: str | Path, columns: list[str]) -> dict[str, torch.Tensor]:
     """Every episode's values of `columns` (plus index, episode_index), concatenated in global-index order."""
-    files = sorted(teacher_data_dir(root).glob("episode_*.safetensors"))
+    files = episode_files(root)
     if not files:
         raise FileNotFoundError(f"no teacher data under {teacher_data_dir(root)}")
     wanted = list(dict.fromkeys([*columns, "index", "episode_index"]))

@@ -310,15 +310,17 @@ class FetchScene(MujocoFetchEnv):
 
     def set_visible(self, name: str, visible: bool) -> None:
         """Show or hide every geom of an object; a hidden object keeps its place (and a block its contacts)."""
-        self._check_object(name)
-        geoms = np.flatnonzero(self.model.geom_bodyid == self.model.body(name).id)
+        geoms = self._geoms(name)
         self.model.geom_rgba[geoms, 3] = self._shown_alpha[geoms] if visible else 0.0
+
+    def _geoms(self, name: str) -> np.ndarray:
+        self._check_object(name)
+        return np.flatnonzero(self.model.geom_bodyid == self.model.body(name).id)
 
     @contextmanager
     def without(self, name: str):
         """The scene with one object's geoms made invisible for the duration (restored after, shown or not)."""
-        self._check_object(name)
-        geoms = np.flatnonzero(self.model.geom_bodyid == self.model.body(name).id)
+        geoms = self._geoms(name)
         alpha = self.model.geom_rgba[geoms, 3].copy()
         self.model.geom_rgba[geoms, 3] = 0.0
         try:
