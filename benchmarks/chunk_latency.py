@@ -25,13 +25,14 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 VIEWS = ("head", "wrist", "external")
 
 
-def build_policy(config_path: str, scene_tokens: bool, device: str, resolution: int):
+def build_policy(config_path: str, scene_tokens: bool, device: str, resolution: int, **overrides):
     from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
 
     fields = json.loads(Path(config_path).read_text())["policy"]
     fields = {k: v for k, v in fields.items() if k != "type"}
     fields.update(device=device, scene_tokens=scene_tokens, prior_mode="recurrent" if scene_tokens else "cold")
+    fields.update(overrides)
     fields["input_features"] = {
         **{f"observation.images.{v}": PolicyFeature(FeatureType.VISUAL, (3, resolution, resolution)) for v in VIEWS},
         "observation.state": PolicyFeature(FeatureType.STATE, (10,)),
@@ -57,10 +58,10 @@ def sync(device):
 
 
 @torch.inference_mode()
-def chunk_seconds(policy, obs, device) -> float:
+def chunk_seconds(policy, obs, device, **kwargs) -> float:
     sync(device)
     t = time.perf_counter()
-    policy.predict_action_chunk(obs)
+    policy.predict_action_chunk(obs, **kwargs)
     sync(device)
     return time.perf_counter() - t
 
@@ -123,11 +124,15 @@ def main():
            f"off {mem['off']['peak_mib'] - mem['off']['rss_before_mib']:.1f}"),
         "target: latency ratio <= 1.15",
     ]
+    write_report(lines, args.out)
+
+
+def write_report(lines: list[str], out: Path | None) -> None:
     text = "\n".join(lines) + "\n"
     print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
 
 
 if __name__ == "__main__":

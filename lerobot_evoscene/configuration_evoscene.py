@@ -24,6 +24,7 @@ TIME_SAMPLINGS = ("uniform", "beta")
 DTYPES = ("float32", "bfloat16")
 KEYPOINT_ROUTES = ("prefix", "state", "both")
 EXPERT_TIME_CONDITIONINGS = ("mlp", "sinusoidal", "mlp_silu")
+KEY_FRAME_SAMPLINGS = ("fixed", "sampled")  # see lerobot_evoscene/model/key_frame_offsets.py
 
 
 class EvoSceneConfigError(ValueError):
@@ -60,6 +61,10 @@ class EvoSceneConfig(PreTrainedConfig):
     num_key_frames: int = 3  # K
     # Scene key frames k_1 < ... < k_K in 1..chunk_size; empty -> evenly spaced, ending at n_action_steps.
     key_frame_offsets: list[int] = field(default_factory=list)
+    # "fixed": the paper's, training uses key_frame_offsets. "sampled": each training sample draws K offsets
+    # from 1..chunk_size and the scene tokens embed the offset; inference co-denoises at key_frame_offsets
+    # and, when a different count ran, denoises the scene at that count in a short scene-only pass.
+    key_frame_sampling: str = "fixed"
 
     # --- scene prefix -------------------------------------------------------------------------------
     # False removes the scene state altogether (no obs slots, prior slots or scene tokens): the prefix is
@@ -285,6 +290,7 @@ class EvoSceneConfig(PreTrainedConfig):
                 f"`key_frame_offsets` {offsets} must be strictly increasing within 1..chunk_size "
                 f"({self.chunk_size}); offset k names the scene after k executed actions."
             )
+        self._check_key_frame_sampling()
         if self.vlm_hidden_size % self.vlm_num_heads or self.vlm_num_heads % self.vlm_num_kv_heads:
             raise EvoSceneConfigError(
                 "`vlm_hidden_size` must be divisible by `vlm_num_heads`, and `vlm_num_heads` by "
@@ -324,6 +330,27 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 "teacher='hf_depth' needs `teacher_model_path`, a local folder with a transformers depth model "
                 "(e.g. Depth Anything saved with save_pretrained); nothing is downloaded."
+            )
+
+    def _check_key_frame_sampling(self) -> None:
+        self._check_choice("key_frame_sampling", KEY_FRAME_SAMPLINGS)
+        if self.key_frame_sampling == "fixed":
+            return
+        if not self.scene_tokens:
+            raise EvoSceneConfigError(
+                "`key_frame_sampling`=\"sampled\" draws the offsets of the co-denoised scene tokens, but "
+                "`scene_tokens`=false has none; keep key_frame_sampling=\"fixed\" with it."
+            )
+        if self.train_prior_mode in ("stored", "bptt"):
+            raise EvoSceneConfigError(
+                f"`train_prior_mode`={self.train_prior_mode!r} hands on each sample's scene after "
+                f"warm_prior_period actions, which sampled offsets need not hold; use key_frame_sampling="
+                "\"fixed\" with it, or train_prior_mode \"cold\" or \"warm\" with sampled offsets."
+            )
+        if self.num_key_frames > self.chunk_size:
+            raise EvoSceneConfigError(
+                f"`num_key_frames` ({self.num_key_frames}) is larger than `chunk_size` ({self.chunk_size}): "
+                "sampled offsets are distinct steps of the chunk."
             )
 
     def _check_lingbot_init(self) -> None:

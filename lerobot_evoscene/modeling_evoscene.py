@@ -18,6 +18,7 @@ from lerobot_evoscene.model.augmentation import random_shift, shift_offsets
 from lerobot_evoscene.model.evoscene_model import EvoSceneModel
 from lerobot_evoscene.model.flow_matching import interpolate, time_from_uniform, velocity_target
 from lerobot_evoscene.model.inputs import EvoSceneInputError, ModelInputs, parse_batch
+from lerobot_evoscene.model.key_frame_offsets import offsets_ending_at, sampled_offsets
 from lerobot_evoscene.model.lingbot_init import LingbotInitReport, init_from_lingbot, lingbot_checkpoint_files
 from lerobot_evoscene.model.scene_prefix import standardize
 from lerobot_evoscene.model.training_noise import SampleNoise
@@ -146,16 +147,24 @@ class EvoScenePolicy(PreTrainedPolicy):
         """Restart the stream of training τ and noises (tests, reproducible experiments)."""
         self._train_noise = SampleNoise(seed)
 
-    def _draw_training_noise(self, batch: dict, b: int, device, scene_frames: int, shift_views: int = 0):
-        """τ's uniform, action and scene noises, and (with `shift_views`) (B, V, 2) normals for random shifts."""
+    def _draw_training_noise(self, batch: dict, b: int, device, scene_frames: int, shift_views: int = 0,
+                             key_frames: bool = False):
+        """τ's uniform, action and scene noises, (with `shift_views`) (B, V, 2) normals for random shifts and
+        (with `key_frames`) each row's sampled key-frame offsets (B, K); None for what was not asked."""
         index = batch.get("index")
         index = index.reshape(-1).cpu() if torch.is_tensor(index) and index.numel() == b else torch.arange(b)
         cfg = self.config
         shapes = [(cfg.chunk_size, self.action_dim), (scene_frames, cfg.n_prior_slots, self.model.hidden_size)]
-        if shift_views:  # drawn last, so the other noises are those of a run without shifts
+        # Optional draws come last, so the other noises are those of a run without them.
+        if shift_views:
             shapes.append((shift_views, 2))
+        if key_frames:
+            shapes.append((cfg.chunk_size,))
         u, draws = self._train_noise.draw(index, device, shapes)
-        return (u, *draws) if shift_views else (u, *draws, None)
+        a_noise, z_noise, rest = draws[0], draws[1], draws[2:]
+        shift = rest.pop(0) if shift_views else None
+        offsets = sampled_offsets(rest.pop(0), cfg.num_key_frames) if key_frames else None
+        return u, a_noise, z_noise, shift, offsets
 
     def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False,
                 action_guidance=None, with_prefix: bool = False):
@@ -194,7 +203,9 @@ class EvoScenePolicy(PreTrainedPolicy):
         In recurrent mode the previous chunk's scene at the key frame of `executed_steps` (its actions that ran
         before this observation was taken) becomes this chunk's prior. Left out, the count is read from
         `prev_chunk_left_over` (real-time chunking: the left-over's first action is the first one not yet
-        run), else taken as `n_action_steps`; see lerobot_evoscene/scene_state.py for each LeRobot path. With
+        run), else taken as `n_action_steps`; see lerobot_evoscene/scene_state.py for each LeRobot path. A count
+        that is not a key frame takes the nearest one, or with sampled key frames the scene denoised at that
+        count (lerobot_evoscene/model/key_frame_offsets.py). With
         `config.rtc_config` set, `prev_chunk_left_over` and `inference_delay` also guide the actions (LeRobot's
         RTCProcessor, inside the joint Euler loop; the scene tokens are not guided). `reset()` starts over.
         """
@@ -209,13 +220,30 @@ class EvoScenePolicy(PreTrainedPolicy):
         if self.config.prior_source == "donor" and ticket.prior is not None:
             prior = donor_prior(prior)
         actions, scene, prefix = self._sample(inp, prior, noise, action_guidance=guidance, with_prefix=True)
-        self._scene_state.commit(ticket, scene if recurrent else None, actions)
+        self._scene_state.commit(ticket, scene if recurrent else None, actions,
+                                 self._rescene(prefix, inp.state) if recurrent else None)
         carried = recurrent and ticket.prior is not None
         self.last_chunk_info = {"prior_mismatch": prior_mismatch(prefix.s_p, prior) if carried else None,
                                 "executed_steps": ticket.executed_steps, "s_p": prefix.s_p}
         if carried:
             logger.debug("prior mismatch per row: %s", self.last_chunk_info["prior_mismatch"].tolist())
         return actions
+
+    def _rescene(self, prefix, state: Tensor):
+        """With sampled key frames: executed count -> this chunk's scene after it, from a scene-only pass over
+        the chunk's kept prefix at offsets holding that count (the joint pass has only key_frame_offsets).
+        None with fixed key frames, which take the nearest one."""
+        if self.model.scene_offset_embed is None:
+            return None
+        cfg = self.config
+
+        @torch.no_grad()
+        def scene_after(executed: int) -> Tensor:
+            offsets = offsets_ending_at(executed, cfg.num_key_frames, cfg.chunk_size)
+            _, z_noise = self._noise(state.shape[0], state.device)
+            return self.model.sample_scene(prefix, state, z_noise, offsets)[:, offsets.index(executed)]
+
+        return scene_after
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise=None, **kwargs) -> Tensor:
@@ -272,8 +300,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         # Warm prior: run the deployed path (no grad) on frame t-P; the first chunk of an episode stays cold.
         prev = ModelInputs(images=inp.prev_images, state=inp.prev_state, lang_tokens=inp.lang_tokens,
                            lang_mask=inp.lang_mask)
-        _, a_noise, z_noise, _ = self._draw_training_noise(batch or {}, b, inp.state.device,
-                                                           self.model.num_scene_frames)
+        _, a_noise, z_noise, _, _ = self._draw_training_noise(batch or {}, b, inp.state.device,
+                                                              self.model.num_scene_frames)
         with torch.no_grad():
             _, scene = self._sample(prev, cold, noise=(a_noise, z_noise))
         warm = scene[:, self.handed_on_key_frame]
@@ -308,8 +336,10 @@ class EvoScenePolicy(PreTrainedPolicy):
         cfg = self.config
         b, device = inp.batch_size, inp.state.device
         pad = cfg.random_shift_px
-        u, a_noise, z_noise, shift = self._draw_training_noise(batch, b, device, self.model.num_scene_frames,
-                                                               shift_views=len(inp.images) if pad else 0)
+        sampled = cfg.key_frame_sampling == "sampled"
+        u, a_noise, z_noise, shift, offsets = self._draw_training_noise(
+            batch, b, device, self.model.num_scene_frames, shift_views=len(inp.images) if pad else 0,
+            key_frames=sampled)
         images = random_shift(inp.images, pad, shift_offsets(shift, pad)) if pad else inp.images
         prefix = self.model.encode_prefix(images, inp.lang_tokens, inp.lang_mask, prior)
         s_p = prefix.s_p
@@ -321,6 +351,7 @@ class EvoScenePolicy(PreTrainedPolicy):
             ctx = LossContext(
                 config=cfg, batch=batch, s_p=s_p, s_obs=prefix.s_obs, image_hidden=prefix.image_hidden,
                 state=inp.state, actions=inp.actions, action_is_pad=inp.action_is_pad, hooks=dict(self.loss_hooks),
+                key_frame_offsets=offsets,
             )
             for hook in self.loss_hooks.values():
                 hook.prepare(ctx)
@@ -337,7 +368,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         tau = time_from_uniform(u, cfg.time_sampling)
         actions = inp.actions.float()
         v_a, v_z = self.model.velocity(prefix, inp.state, interpolate(z0, z_noise, tau),
-                                       interpolate(actions, a_noise, tau), tau)
+                                       interpolate(actions, a_noise, tau), tau, offsets)
         keep = (~inp.action_is_pad).float()[..., None]
         act_err = (v_a - velocity_target(actions, a_noise)) ** 2 * keep
         act_fm = act_err.sum(dim=(1, 2)) / (keep.sum(dim=(1, 2)) * self.action_dim).clamp(min=1)

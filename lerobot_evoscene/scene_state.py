@@ -13,12 +13,16 @@ executed count:
 
 The RTC engine calls from a background thread while the main thread may `reset()`: every access holds one
 lock, and a chunk that was started before a reset is dropped rather than written into the new episode.
+
+A count that is not one of the key frames gets the nearest one, with a warning, unless the chunk left a way to
+denoise its scene at that count (`rescene`: sampled key frames, lerobot_evoscene/model/key_frame_offsets.py).
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -52,6 +56,7 @@ class RecurrentSceneState:
         self._prior: Tensor | None = None
         self._pending_scene: Tensor | None = None  # (B, K, N_prior, D) of the last chunk
         self._last_actions: Tensor | None = None  # (B, chunk, A) the last chunk returned, for RTC matching
+        self._rescene: Callable[[int], Tensor] | None = None  # executed count -> that chunk's scene after it
         self._batch_size: int | None = None
 
     def reset(self) -> None:
@@ -137,17 +142,28 @@ class RecurrentSceneState:
             if self._pending_scene is not None:
                 executed = self._settle(executed_steps, prev_chunk_left_over)
                 # ẑ^(k): the scene after the executed steps becomes this chunk's prior.
-                self._prior = self._pending_scene[:, self.key_frame_index(executed)].clone()
-                self._pending_scene = None
+                self._prior = self._scene_after(executed).clone()
+                self._pending_scene = self._rescene = None
             return ChunkTicket(self._episode, self._prior, executed)
 
+    def _scene_after(self, executed: int) -> Tensor:
+        if executed not in self.offsets and self._rescene is not None:
+            return self._rescene(executed)
+        return self._pending_scene[:, self.key_frame_index(executed)]
+
     @torch.compiler.disable
-    def commit(self, ticket: ChunkTicket, scene: Tensor | None, actions: Tensor) -> bool:
-        """Keep this chunk's scene for the next call; False (and nothing kept) if a reset came in between."""
+    def commit(self, ticket: ChunkTicket, scene: Tensor | None, actions: Tensor,
+               rescene: Callable[[int], Tensor] | None = None) -> bool:
+        """Keep this chunk's scene for the next call; False (and nothing kept) if a reset came in between.
+
+        `rescene(executed)` -> (B, N_prior, D), when given, is this chunk's scene after a count that is not
+        one of its key frames; it is called at most once, by the next call.
+        """
         with self._lock:
             if ticket.episode != self._episode:
                 return False
             self._pending_scene = None if scene is None else scene.detach().clone()
+            self._rescene = rescene if scene is not None else None
             self._last_actions = actions.detach().clone()
             return True
 
@@ -156,8 +172,7 @@ class RecurrentSceneState:
         with self._lock:
             if self._pending_scene is None:
                 return self._prior
-            idx = self.key_frame_index(self._settle(executed_steps, None))
-            return self._pending_scene[:, idx]
+            return self._scene_after(self._settle(executed_steps, None))
 
     def _warn_once(self, key: str, msg: str, *args) -> None:
         if key not in self._warned:

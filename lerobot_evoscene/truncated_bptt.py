@@ -68,7 +68,7 @@ def write_back(policy, prefix, inp, call: dict) -> Tensor:
     """(B, N_prior, D) scene this call hands to the next, with its graph: ẑ at the key frame P actions on."""
     cfg = policy.config
     b, device = inp.batch_size, inp.state.device
-    _, a_noise, z_noise, _ = policy._draw_training_noise(call, b, device, policy.model.num_scene_frames)
+    _, a_noise, z_noise, _, _ = policy._draw_training_noise(call, b, device, policy.model.num_scene_frames)
     steps = 1 if cfg.bptt_write_back == "one_step" else cfg.num_inference_steps
 
     def velocity(a, z, tau):

@@ -121,7 +121,7 @@ def test_euler_write_back_is_the_deployed_prior():
         p.reseed_training_noise(3)
         handed = write_back(p, prefix, inp, call)
         p.reseed_training_noise(3)
-        _, a_noise, z_noise, _ = p._draw_training_noise(call, 2, "cpu", p.model.num_scene_frames)
+        _, a_noise, z_noise, _, _ = p._draw_training_noise(call, 2, "cpu", p.model.num_scene_frames)
         _, scene = p._sample(inp, prior, noise=(a_noise, z_noise))
     torch.testing.assert_close(handed, scene[:, p.handed_on_key_frame])
 

@@ -12,6 +12,7 @@ from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConf
 from lerobot_evoscene.model.action_expert import ActionExpert, sinusoidal_time_embedding
 from lerobot_evoscene.model.backbone import QwenVLBackbone
 from lerobot_evoscene.model.flow_matching import euler_integrate
+from lerobot_evoscene.model.key_frame_offsets import OffsetEmbedding, as_batch_offsets
 from lerobot_evoscene.model.masks import (
     IMAGE,
     LANGUAGE,
@@ -107,6 +108,10 @@ class EvoSceneModel(nn.Module):
         self.action_out = nn.Linear(w, action_dim)
         self.scene_out = nn.Linear(w, d)
         nn.init.normal_(self.scene_token_embed, std=0.02)
+        # Sampled key frames: which offset a scene token stands for (built only then, so checkpoints with the
+        # paper's fixed offsets keep their exact state-dict keys).
+        self.scene_offset_embed = (OffsetEmbedding(cfg.chunk_size, w)
+                                   if cfg.key_frame_sampling == "sampled" and self.num_scene_frames else None)
 
     def first_chunk_prior(self, batch_size: int) -> torch.Tensor | None:
         """The learned prior of an episode's first chunk (None without a scene prefix)."""
@@ -154,8 +159,12 @@ class EvoSceneModel(nn.Module):
 
     # --- expert ------------------------------------------------------------------------------------
     def velocity(self, prefix: PrefixOutput, state: torch.Tensor, scene_t: torch.Tensor, actions_t: torch.Tensor,
-                 tau: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Suffix [r_t | z^τ | a^τ] -> (v_actions (B, chunk, A), v_scene (B, K, N_prior, D))."""
+                 tau: torch.Tensor, offsets=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Suffix [r_t | z^τ | a^τ] -> (v_actions (B, chunk, A), v_scene (B, K, N_prior, D)).
+
+        `offsets` ((B, K) or a list; None: `key_frame_offsets`) are the scene's key frames, read only with
+        sampled key frames (fixed ones are told apart by their index).
+        """
         b, k, n, d = scene_t.shape
         device_type = state.device.type
         # The expert runs in float32 whatever precision the VLM uses (Appendix A).
@@ -163,14 +172,12 @@ class EvoSceneModel(nn.Module):
             r_t = state.float()
             if self.keypoints is not None and self.keypoints.to_state:
                 r_t = torch.cat([r_t, prefix.keypoints.float().flatten(1)], dim=1)
-            suffix = torch.cat(
-                [
-                    self.state_in(r_t)[:, None],
-                    self.scene_in(scene_t.float().reshape(b, k * n, d)) + self.scene_token_embed,
-                    self.embed_actions(actions_t.float(), tau.float()),
-                ],
-                dim=1,
-            )
+            scene = self.scene_in(scene_t.float().reshape(b, k * n, d)) + self.scene_token_embed
+            if self.scene_offset_embed is not None:
+                off = as_batch_offsets(self.cfg.key_frame_offsets if offsets is None else offsets, b, scene.device)
+                scene = scene + self.scene_offset_embed(off).repeat_interleave(n, dim=1)
+            suffix = torch.cat([self.state_in(r_t)[:, None], scene, self.embed_actions(actions_t.float(), tau.float())],
+                               dim=1)
             mask = expert_attention_mask(prefix.valid, 1, k * n, actions_t.shape[1])
             n_valid = prefix.valid.sum(dim=1, keepdim=True)
             position_ids = n_valid + torch.arange(suffix.shape[1], device=suffix.device)[None]
@@ -206,3 +213,17 @@ class EvoSceneModel(nn.Module):
         actions, scene = euler_integrate(velocity, action_noise, scene_noise, self.cfg.num_inference_steps,
                                          action_guidance=action_guidance)
         return actions, scene, prefix
+
+    def sample_scene(self, prefix: PrefixOutput, state: torch.Tensor, scene_noise: torch.Tensor,
+                     offsets) -> torch.Tensor:
+        """The scene at `offsets` alone, over a kept prefix: (B, K, N_prior, D).
+
+        Scene tokens never attend to action tokens (block-causal suffix), so leaving the actions out gives the
+        scene a joint pass would give at these offsets, for the expert's cost over K x N_prior tokens.
+        """
+        no_actions = scene_noise.new_zeros(scene_noise.shape[0], 0, self.action_in.in_features)
+
+        def velocity(a, z, tau):
+            return self.velocity(prefix, state, z, a, tau, offsets)
+
+        return euler_integrate(velocity, no_actions, scene_noise, self.cfg.num_inference_steps)[1]

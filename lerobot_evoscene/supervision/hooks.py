@@ -47,6 +47,7 @@ class LossContext:
     actions: torch.Tensor  # (B, chunk, A) normalized
     action_is_pad: torch.Tensor  # (B, chunk) bool
     hooks: dict[str, "LossHook"] = field(default_factory=dict)
+    key_frame_offsets: torch.Tensor | None = None  # (B, K) with sampled key frames; None: config's fixed ones
     scene_prediction: torch.Tensor | None = None  # (B, K, N_prior, D), set by a hook in prepare()
     # Flow-matching intermediates, filled after the expert pass.
     tau: torch.Tensor | None = None

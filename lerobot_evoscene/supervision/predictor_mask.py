@@ -1,7 +1,8 @@
 """Token layout and attention mask of the Scene Predictor: [r_t, s_p, a_t..a_{t+H}, q_1..q_K].
 
 Offset k names the scene after k executed actions (frame t + k), so query group q_i may read the actions
-a_t..a_{t+k_i-1}, and never a later one: its prediction is conditioned only on what has run by then.
+a_t..a_{t+k_i-1}, and never a later one: its prediction is conditioned only on what has run by then. With
+sampled key frames each sample has its own offsets, so its own mask.
 """
 
 from __future__ import annotations
@@ -50,4 +51,14 @@ def scene_predictor_mask(layout: PredictorLayout) -> torch.Tensor:
         rows = layout.query(i)
         allow[rows, : a0 + k] = True
         allow[rows, layout.query(0).start : rows.stop] = True
+    return allow
+
+
+def sampled_predictor_mask(layout: PredictorLayout, offsets: torch.Tensor) -> torch.Tensor:
+    """(B, L, L) bool: `scene_predictor_mask` with query group i of row b reading actions 0..offsets[b, i] - 1."""
+    allow = scene_predictor_mask(layout).to(offsets.device)[None].repeat(offsets.shape[0], 1, 1)
+    a = layout.actions
+    sees = torch.arange(layout.chunk, device=offsets.device)[None, None] < offsets[:, :, None]  # (B, K, chunk)
+    for i in range(len(layout.offsets)):
+        allow[:, layout.query(i), a] = sees[:, i, None, :]
     return allow

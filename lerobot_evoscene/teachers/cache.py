@@ -107,10 +107,12 @@ class TeacherCache:
         return rows
 
     def targets(self, frame_index: torch.Tensor, kind: str, image_keys: list[str],
-                offsets: list[int] | None = None, device: torch.device | str | None = None) -> torch.Tensor:
+                offsets: list[int] | torch.Tensor | None = None,
+                device: torch.device | str | None = None) -> torch.Tensor:
         """Features of frames t + k (clamped to each episode's last frame) for `image_keys`, in that order.
 
-        kind "depth" or "scene"; returns (B, V, T, C), or (B, len(offsets), V, T, C) when offsets are given.
+        kind "depth" or "scene"; returns (B, V, T, C), or (B, K, V, T, C) when offsets are given: K shared
+        offsets, or a (B, K) tensor of each row's own (sampled key frames).
         """
         table = self.depth if kind == "depth" else self.scene
         cols = torch.tensor([self.camera_keys.index(k) for k in image_keys])
@@ -118,9 +120,10 @@ class TeacherCache:
         if offsets is None:
             out = table[rows][:, cols]
         else:
-            t = self.index[rows][:, None] + torch.tensor(offsets)[None]
+            k = torch.as_tensor(offsets, dtype=torch.long).cpu()
+            t = self.index[rows][:, None] + (k[None] if k.dim() == 1 else k)
             t = torch.minimum(t, self.last_index[rows][:, None])
-            out = table[self.rows(t.flatten())][:, cols].reshape(len(rows), len(offsets), len(cols), *table.shape[2:])
+            out = table[self.rows(t.flatten())][:, cols].reshape(len(rows), t.shape[1], len(cols), *table.shape[2:])
         return out.to(device) if device is not None else out
 
 
