@@ -144,7 +144,8 @@ def prepare_teachers(row: Row, cmd_args: list, data: Path, name: str) -> None:
     import draccus
     from lerobot.configs.train import TrainPipelineConfig
 
-    keep = [str(a) for a in cmd_args if not str(a).startswith(("--config_path", "--output_dir"))]
+    # --policy.path (a curriculum's starting weights) is lerobot-train's own flag, not a config field.
+    keep = [str(a) for a in cmd_args if not str(a).startswith(("--config_path", "--output_dir", "--policy.path"))]
     p = draccus.parse(TrainPipelineConfig, config_path=str(CONFIGS / row.preset), args=keep).policy
     if getattr(p, "loss_hooks", None):
         from lerobot_evoscene.data.precompute_teachers import precompute_teachers

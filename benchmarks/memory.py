@@ -82,13 +82,27 @@ def record(out: Path, task: str, episodes: int, msaa: int, cue_visible: bool, pr
     return root
 
 
+def checkpoint_of(out: Path, task: str, mode_name: str, seed: int) -> Path:
+    return out / task / mode_name / f"seed{seed}" / "train" / "checkpoints" / "last" / "pretrained_model"
+
+
 def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: Path | None, msaa: int,
-             privileged: bool = False) -> dict:
+             privileged: bool = False, init_from: str | None = None) -> dict:
     from lerobot_evoscene.envs.tasks import make_task
     from lerobot_evoscene.tools.demo import run_side_by_side
 
     mode = MODES[mode_name]
-    folder = s.out / task / mode_name / f"seed{seed}"
+    train_args = mode.train_args
+    cell_name = mode_name
+    if init_from:
+        # A curriculum: this mode's training starts from another mode's trained weights (same task and seed),
+        # with a fresh optimizer; the cell is named after both.
+        init = checkpoint_of(s.out, task, init_from, seed)
+        if not (init / "model.safetensors").is_file():
+            raise SystemExit(f"--init-from {init_from}: no checkpoint at {init}; run that mode first.")
+        train_args = (f"--policy.path={init}", *train_args)
+        cell_name = f"{mode_name}_from_{init_from}"
+    folder = s.out / task / cell_name / f"seed{seed}"
     result_file = folder / "cell.json"
     if result_file.is_file() and set(json.loads(result_file.read_text())["evals"]) >= set(EVALS):
         print(f"[{task} / {mode_name} / seed {seed}] done before, kept", flush=True)
@@ -97,9 +111,9 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
     folder.mkdir(parents=True, exist_ok=True)
     if mode.cue_visible or data is None:
         data = record(s.out, task, s.episodes, msaa, mode.cue_visible, privileged)
-    train_info = evidence.train_once(s, evidence.Row(preset=PRESET, train_args=mode.train_args), data, task, seed,
+    train_info = evidence.train_once(s, evidence.Row(preset=PRESET, train_args=train_args), data, task, seed,
                                      folder / "train")
-    ckpt = folder / "train" / "checkpoints" / "last" / "pretrained_model"
+    ckpt = checkpoint_of(s.out, task, cell_name, seed)
     cell = evidence.Cell(task, True)
     always = (f"--env.msaa_samples={msaa}",)
     todo = {}
@@ -115,7 +129,9 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
     if todo:
         run_side_by_side(todo, env=evidence.ENV)
     evals = {name: evidence.read_successes(folder / f"eval_{name}") for name in EVALS}
-    result = {"task": task, "mode": mode_name, "mode_note": mode.note, "train_args": list(mode.train_args),
+    result = {"task": task, "mode": cell_name, "mode_note": mode.note + (f"; starts from the {init_from} "
+                                                                         "checkpoint" if init_from else ""),
+              "init_from": init_from, "train_args": list(train_args),
               "seed": seed, "steps": s.steps, "batch_size": s.batch_size, "data": str(data),
               "eval_seed": s.eval_seed, "msaa_samples": msaa, "privileged_teacher": privileged, "chance": make_task(task).chance, "train": train_info,
               "evals": {k: {**v, "args": list(EVALS[k][1])} for k, v in evals.items()}}
@@ -207,6 +223,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--msaa-samples", type=int, default=0, help="render anti-aliasing, recording and evaluation")
     p.add_argument("--privileged-teacher", action="store_true",
                    help="record with the simulator's full-scene teacher depth (occluders removed; beyond the paper)")
+    p.add_argument("--init-from", default=None, choices=list(MODES),
+                   help="start each mode's training from this mode's checkpoint of the same task and seed (a "
+                        "curriculum, e.g. cue_visible); the cells are named <mode>_from_<init>")
     evidence.add_budget_args(p, steps=1500)
     a = p.parse_args(argv)
     out = a.out.resolve()
@@ -219,7 +238,7 @@ def main(argv: list[str] | None = None) -> None:
     for seed in (int(x) for x in a.seeds.split(",")):
         for mode in modes:
             run_cell(s, a.task, mode, seed, a.data.resolve() if a.data else None, a.msaa_samples,
-                     a.privileged_teacher)
+                     a.privileged_teacher, a.init_from)
     report(out)
 
 

@@ -67,3 +67,28 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
     mtime = (folder / "cell.json").stat().st_mtime
     memory.main(args)  # resumes: nothing runs again
     assert (folder / "cell.json").stat().st_mtime == mtime
+
+    # A curriculum cell starts from that checkpoint's weights, named after both modes.
+    memory.main([*args[:4], "--modes", "cold", "--init-from", "bptt", *args[6:]])
+    cell = json.loads((out / "remember_side" / "cold_from_bptt" / "seed0" / "cell.json").read_text())
+    assert cell["init_from"] == "bptt" and f"--policy.path={folder / 'train' / 'checkpoints' / 'last' / 'pretrained_model'}" \
+        in cell["train"]["command"]
+    assert "--policy.train_prior_mode=cold" in cell["train"]["command"]
+
+    # Where each episode went: the candidate the arm came closest to after the decision, beside success.
+    from lerobot_evoscene.tools.memory_outcomes import outcomes
+
+    result = outcomes(folder / "train" / "checkpoints" / "last" / "pretrained_model", "remember_side", 2, 5000,
+                      policy_args={"prior_mode": "cold"})
+    assert result["success"]["n"] == 2 and result["policy_args"] == {"prior_mode": "cold"}
+    for ep in result["episodes"]:
+        assert ep["answer"] in ("left", "right") and ep["went_for"] in (*ep["closest_m"], "none")
+        if ep["went_for"] != "none":
+            assert ep["went_for"] == min(ep["closest_m"], key=ep["closest_m"].get)
+    counts = [result[k]["k"] for k in ("went_for_answer", "went_for_a_wrong_candidate", "went_for_none")]
+    assert sum(counts) == 2
+
+
+def test_init_from_needs_that_checkpoint(tmp_path):
+    with pytest.raises(SystemExit, match="run that mode first"):
+        memory.main(["--out", str(tmp_path), "--modes", "bptt", "--init-from", "cue_visible", "--data", str(tmp_path)])

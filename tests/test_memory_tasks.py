@@ -181,3 +181,20 @@ def test_touching_a_wrong_candidate_ends_the_episode_as_failure(task):
     assert terminated and not info["is_success"]
     assert np.linalg.norm(env.scene.grip_pos() - wrong) < 0.03
     env.close()
+
+
+@pytest.mark.parametrize("task", MEMORY_TASKS)
+def test_the_answer_is_the_candidate_the_expert_reaches(task):
+    env = EvoSceneFetchEnv(task, resolution=16, randomized=True)
+    answers = set()
+    for seed in range(6):
+        env.reset(seed=seed)
+        t = env.task_obj
+        points = t.candidates()
+        np.testing.assert_allclose(points[t.answer()], t.target())
+        answers.add(t.answer())
+        if len(points) > 1:  # the others are the wrong candidates, apart from the answer
+            assert min(np.linalg.norm(p - t.target()) for k, p in points.items() if k != t.answer()) > 0.05
+    # The answer follows the episode's cue (occluded_reach has one candidate, the marker).
+    assert len(answers) == 1 if task == "occluded_reach" else len(answers) >= 2
+    env.close()

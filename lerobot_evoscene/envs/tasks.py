@@ -299,6 +299,13 @@ class MemoryTask(Task):
     def target(self) -> np.ndarray:
         raise NotImplementedError
 
+    def candidates(self) -> dict[str, np.ndarray]:
+        """The points an arm may go for at the decision, by name; the answer is `answer()`."""
+        return {"target": self.target()}
+
+    def answer(self) -> str:
+        return "target"
+
     timeline_point_names = ANCHORS
 
     def timeline_points(self) -> dict[str, int]:
@@ -354,6 +361,12 @@ class RememberSideTask(MemoryTask):
 
     def target(self):
         return self.pad_target(self.side_of[self.cue])
+
+    def candidates(self):
+        return {side: self.pad_target(side) for side in self.pad_xy}
+
+    def answer(self):
+        return self.side_of[self.cue]
 
     def evaluate(self, scene):
         on = {side: self.near(scene, self.pad_target(side)) for side in self.pad_xy}
@@ -454,6 +467,12 @@ class RememberColorTask(MemoryTask):
 
     def target(self):
         return self.cube_target(self.cue)
+
+    def candidates(self):
+        return {c: self.cube_target(c) for c in self.colors}
+
+    def answer(self):
+        return self.cue
 
     def evaluate(self, scene):
         on = {c: self.near(scene, self.cube_target(c)) for c in self.colors}

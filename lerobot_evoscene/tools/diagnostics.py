@@ -28,11 +28,22 @@ def _pyplot():
     return plt
 
 
+def policy_step_action(policy, pre, post, env, obs) -> np.ndarray:
+    """The action `policy` takes on one raw env observation, through its pre- and post-processors, as
+    lerobot-eval feeds it."""
+    from lerobot.envs.utils import preprocess_observation
+
+    batch = preprocess_observation({"pixels": {k: v[None] for k, v in obs["pixels"].items()},
+                                    "agent_pos": obs["agent_pos"][None]})
+    batch["task"] = [env.unwrapped.task_description]
+    with torch.inference_mode():
+        return post(policy.select_action(pre(batch)))[0].numpy()
+
+
 def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, randomized: bool = False,
                        msaa_samples: int = MSAA_SAMPLES):
     """One episode with the policy and one with the scripted expert from the same initial state."""
     import gymnasium as gym
-    from lerobot.envs.utils import preprocess_observation
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_evoscene.envs.experts import run_expert_episode
@@ -46,12 +57,7 @@ def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, 
     policy.reset()
     path, success = [obs["agent_pos"][:3].copy()], False
     for _ in range(env.unwrapped._max_episode_steps):
-        batch = preprocess_observation({"pixels": {k: v[None] for k, v in obs["pixels"].items()},
-                                        "agent_pos": obs["agent_pos"][None]})
-        batch["task"] = [env.unwrapped.task_description]
-        with torch.inference_mode():
-            action = post(policy.select_action(pre(batch)))[0].numpy()
-        obs, _, terminated, truncated, info = env.step(action)
+        obs, _, terminated, truncated, info = env.step(policy_step_action(policy, pre, post, env, obs))
         path.append(obs["agent_pos"][:3].copy())
         success = bool(info.get("is_success", False))
         if terminated or truncated:

@@ -1,0 +1,132 @@
+"""Which candidate the arm went for in a memory-task episode, beside success.
+
+A failed remember_side episode is either the wrong pad (the cue was not read, or not kept) or the right pad
+reached too loosely or too late (the reach itself). lerobot-eval reports success alone; this replays episodes
+in-process with a checkpoint (seeds seed, seed+1, ..., the seeds lerobot-eval gives its episodes) and reports
+per episode the candidate the gripper came closest to after the decision step, how close, and success. An
+arm that never covered half its way to any candidate went for "none" (it held still or wandered).
+
+    python -m lerobot_evoscene.tools.memory_outcomes --checkpoint CKPT --task remember_side --episodes 50 \
+        --seed 5000 --out outcomes.json [--events "show:cue@cue"] [--policy-arg prior_mode=cold]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+NONE = "none"  # went for no candidate
+COMMITTED = 0.5  # went for a candidate: came within this fraction of its distance at the decision step
+
+
+def episode_outcome(policy, pre, post, env, seed: int) -> dict:
+    """One episode: the answer, the candidate the arm came closest to after the decision, distances, success."""
+    from lerobot_evoscene.tools.diagnostics import policy_step_action
+
+    obs, _ = env.reset(seed=seed)
+    task = env.unwrapped.task_obj
+    points = task.candidates()
+    policy.reset()
+    closest = {name: np.inf for name in points}
+    start: dict[str, float] = {}
+    success, steps = False, 0
+    for steps in range(1, env.unwrapped._max_episode_steps + 1):
+        obs, _, terminated, truncated, info = env.step(policy_step_action(policy, pre, post, env, obs))
+        if steps >= task.decision_step:
+            grip = env.unwrapped.scene.grip_pos()
+            for name, p in points.items():
+                d = float(np.linalg.norm(grip - p))
+                start.setdefault(name, d)
+                closest[name] = min(closest[name], d)
+        success = bool(info.get("is_success", False))
+        if terminated or truncated:
+            break
+    went_for = min(closest, key=closest.get)
+    if went_for not in start or closest[went_for] > COMMITTED * start[went_for]:
+        went_for = NONE
+    return {"seed": seed, "answer": task.answer(), "went_for": went_for, "success": success, "steps": steps,
+            "closest_m": {k: round(v, 4) for k, v in closest.items()}, "radius_m": task.radius}
+
+
+def outcomes(checkpoint: Path, task: str, episodes: int, seed: int, events: str = "", resolution: int = 96,
+             msaa_samples: int = 0, policy_args: dict | None = None) -> dict:
+    import gymnasium as gym
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_evoscene.envs.registration import GYM_IDS
+    from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+    from lerobot_evoscene.tools.success_stats import wilson_interval
+
+    config = PreTrainedConfig.from_pretrained(checkpoint)
+    for field, value in (policy_args or {}).items():
+        if not hasattr(config, field):
+            raise SystemExit(f"--policy-arg {field}: the checkpoint's config has no such field.")
+        setattr(config, field, value)
+    policy = EvoScenePolicy.from_pretrained(checkpoint, config=config)
+    policy.eval()
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    env = gym.make(GYM_IDS[task], resolution=resolution, randomized=True, msaa_samples=msaa_samples, events=events)
+    rows = []
+    for i in range(episodes):
+        rows.append(episode_outcome(policy, pre, post, env, seed + i))
+        print(f"episode {i + 1}/{episodes}: answer {rows[-1]['answer']}, went for {rows[-1]['went_for']}, "
+              f"success {rows[-1]['success']}", flush=True)
+    env.close()
+
+    def rate(k: int, n: int) -> dict:
+        lo, hi = wilson_interval(k, n) if n else (0.0, 0.0)
+        return {"k": k, "n": n, "pc": round(100 * k / n, 1) if n else None,
+                "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)]}
+
+    right = [r for r in rows if r["went_for"] == r["answer"]]
+    wrong = [r for r in rows if r["went_for"] not in (r["answer"], NONE)]
+    return {
+        "checkpoint": str(checkpoint), "task": task, "seed": seed, "events": events, "policy_args": policy_args or {},
+        "success": rate(sum(r["success"] for r in rows), len(rows)),
+        "went_for_answer": rate(len(right), len(rows)),
+        "went_for_a_wrong_candidate": rate(len(wrong), len(rows)),
+        "went_for_none": rate(len(rows) - len(right) - len(wrong), len(rows)),
+        # Among episodes that committed to a candidate: the cue read and kept, whatever the reach's precision.
+        "answer_among_committed": rate(len(right), len(right) + len(wrong)),
+        "success_when_went_for_answer": rate(sum(r["success"] for r in right), len(right)),
+        "median_closest_to_answer_m": round(float(np.median([r["closest_m"][r["answer"]] for r in rows])), 4),
+        "episodes": rows,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--task", default="remember_side")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--seed", type=int, default=5000)
+    p.add_argument("--events", default="", help="the env's event schedule, as --env.events")
+    p.add_argument("--msaa-samples", type=int, default=0)
+    p.add_argument("--policy-arg", action="append", default=[], metavar="FIELD=VALUE",
+                   help="a policy config override, e.g. prior_mode=cold")
+    p.add_argument("--out", type=Path, default=None)
+    a = p.parse_args(argv)
+    overrides = {}
+    for item in a.policy_arg:
+        if "=" not in item:
+            raise SystemExit(f"--policy-arg {item!r}: write FIELD=VALUE, e.g. prior_mode=cold.")
+        k, v = item.split("=", 1)
+        overrides[k] = v
+    result = outcomes(a.checkpoint, a.task, a.episodes, a.seed, a.events, msaa_samples=a.msaa_samples,
+                      policy_args=overrides)
+    summary = {k: v for k, v in result.items() if k != "episodes"}
+    print(json.dumps(summary, indent=2))
+    if a.out:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(json.dumps(result, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
