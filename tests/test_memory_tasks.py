@@ -13,7 +13,9 @@ import pytest  # noqa: E402
 from lerobot_evoscene.envs.events import OCCLUDER_RGBA  # noqa: E402
 from lerobot_evoscene.envs.experts import action, run_expert_episode, toward  # noqa: E402
 from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv  # noqa: E402
-from lerobot_evoscene.envs.tasks import BLUE, GREEN, RED, REOBSERVE_STEPS, TABLE_TOP_Z, MemoryTask  # noqa: E402
+from lerobot_evoscene.envs.tasks import (  # noqa: E402
+    BLUE, GREEN, RED, REOBSERVE_STEPS, TABLE_TOP_Z, YELLOW, MemoryTask,
+)
 
 MEMORY_TASKS = ("remember_side", "occluded_reach", "remember_color")
 RES = 96
@@ -52,9 +54,13 @@ def test_remember_side_lamp_shows_the_cue_then_goes_out():
     task = env.task_obj
     rc = project(env, "external", task.lamp_pos)
     colour = RED if task.cue == "red" else BLUE
+    pads = {side: project(env, "external", task.pad_target(side) - [0, 0, task.reach_height - TABLE_TOP_Z])
+            for side in task.pad_xy}
     for t in range(task.decision_step + 1):
         lit = looks_like(pixel(obs, rc), colour) and pixel(obs, rc).max() > 60
         assert lit == (t < task.cue_steps), f"step {t}: lamp pixel {pixel(obs, rc)}, cue ends at {task.cue_steps}"
+        for side, prc in pads.items():  # the pads appear at the decision step, marking it
+            assert looks_like(pixel(obs, prc), YELLOW) == (t >= task.decision_step), (t, side, pixel(obs, prc))
         obs = hold(env, 1)
     env.close()
 

@@ -320,11 +320,15 @@ class MemoryTask(Task):
 
 
 class RememberSideTask(MemoryTask):
-    """A lamp shows red or blue, then goes out; after the delay the arm touches the pad the colour named.
+    """A lamp shows red or blue, then goes out; after the delay the two pads appear and the arm touches the
+    one the colour named.
 
     Red names the left pad (the robot's left, +y), blue the right one. The pads are fixed and alike, the
     scene is the same in every episode but for the lamp: the task needs the colour and memory, not
-    localisation. Touching either pad ends the episode. Chance: 50 %.
+    localisation. The pads appearing marks the decision step, as remember_color's candidates do: with them
+    in view throughout, nothing in the observation says when the delay (random in Rand) is over, and a
+    policy holding still through a delay kept holding in many episodes (benchmarks/results/memory/README.md).
+    Touching either pad ends the episode. Chance: 50 %.
     """
 
     name = "remember_side"
@@ -351,7 +355,9 @@ class RememberSideTask(MemoryTask):
         scene.set_rgba("cue", RED if self.cue == "red" else BLUE)
 
     def events(self):
-        return (Event(self.cue_steps, HIDE, "cue"),)
+        pads = [f"pad_{side}" for side in self.pad_xy]
+        return (*(Event(0, HIDE, p) for p in pads), Event(self.cue_steps, HIDE, "cue"),
+                *(Event(self.decision_step, SHOW, p) for p in pads))
 
     def episode_facts(self):
         return {**super().episode_facts(), "cue": self.cue, "side": self.side_of[self.cue]}
