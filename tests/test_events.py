@@ -171,9 +171,12 @@ def test_env_config_keys_build_the_env_like_lerobot_eval():
     obs, _ = vec.reset(seed=[0])
     env = vec.envs[0].unwrapped
     assert env.task_obj.period == 8 and env.task_obj.cue_steps % 8 == 0
-    assert [str(e) for e in env.episode_events.events] == [
-        "drop_view:wrist@2", f"hide:cue@{env.task_obj.cue_steps}", "drop_views@40"
-    ]
+    # The configured events join the task's own (the cue going out, the pads appearing), in step order.
+    fired = env.episode_events.events
+    assert sorted(str(e) for e in fired) == sorted(
+        ["drop_view:wrist@2", "drop_views@40", *(str(e) for e in env.task_obj.events())])
+    assert f"hide:cue@{env.task_obj.cue_steps}" in [str(e) for e in fired]
+    assert [e.step for e in fired] == sorted(e.step for e in fired)
     for t in range(3):
         assert (obs["pixels"]["wrist"].max() == 0) == (t >= 2)
         obs, *_ = vec.step(np.zeros((1, 4), dtype=np.float32))

@@ -58,9 +58,9 @@ def drive(policy, pre, post, chunks: int, first_obs_seed: int = 1, reset_after: 
         left_overs.append(None if out is None else len(out))
         return out
 
-    def spy_commit(ticket, scene, actions):
+    def spy_commit(ticket, scene, actions, *rest):
         scenes.append(scene)
-        return commit(ticket, scene, actions)
+        return commit(ticket, scene, actions, *rest)
 
     state.begin, state.commit = spy_begin, spy_commit
     ActionQueue.get_left_over = spy_left_over
