@@ -57,6 +57,7 @@ class RecurrentSceneState:
         self._pending_scene: Tensor | None = None  # (B, K, N_prior, D) of the last chunk
         self._last_actions: Tensor | None = None  # (B, chunk, A) the last chunk returned, for RTC matching
         self._rescene: Callable[[int], Tensor] | None = None  # executed count -> that chunk's scene after it
+        self._rescened: dict[int, Tensor] = {}  # what _rescene gave, so a peek and the next call agree
         self._batch_size: int | None = None
 
     def reset(self) -> None:
@@ -144,11 +145,14 @@ class RecurrentSceneState:
                 # ẑ^(k): the scene after the executed steps becomes this chunk's prior.
                 self._prior = self._scene_after(executed).clone()
                 self._pending_scene = self._rescene = None
+                self._rescened = {}
             return ChunkTicket(self._episode, self._prior, executed)
 
     def _scene_after(self, executed: int) -> Tensor:
         if executed not in self.offsets and self._rescene is not None:
-            return self._rescene(executed)
+            if executed not in self._rescened:
+                self._rescened[executed] = self._rescene(executed)
+            return self._rescened[executed]
         return self._pending_scene[:, self.key_frame_index(executed)]
 
     @torch.compiler.disable
@@ -157,13 +161,14 @@ class RecurrentSceneState:
         """Keep this chunk's scene for the next call; False (and nothing kept) if a reset came in between.
 
         `rescene(executed)` -> (B, N_prior, D), when given, is this chunk's scene after a count that is not
-        one of its key frames; it is called at most once, by the next call.
+        one of its key frames; it runs at most once per count (a peek and the next call share its result).
         """
         with self._lock:
             if ticket.episode != self._episode:
                 return False
             self._pending_scene = None if scene is None else scene.detach().clone()
             self._rescene = rescene if scene is not None else None
+            self._rescened = {}
             self._last_actions = actions.detach().clone()
             return True
 

@@ -162,8 +162,11 @@ def test_an_off_grid_count_gets_the_scene_denoised_at_that_count(caplog):
         expected = p.model.sample_scene(prefix, inp.state, z, at)[:, at.index(executed)]
         torch.testing.assert_close(got, expected)
     assert "nearest" not in caplog.text and "key frames" not in caplog.text
-    # A count on the grid takes the joint pass's own key frame, with no second pass.
+    # A count on the grid takes the joint pass's own key frame, with no second pass; an off-grid count
+    # already denoised is not denoised again (a peek and the next call start from the same prior).
+    got_4 = p._scene_state.peek_prior(4)
     p.model.sample_scene = None
+    torch.testing.assert_close(p._scene_state.peek_prior(4), got_4)
     _, scene = p._sample(inp, p.model.first_chunk_prior(1), noise)
     torch.testing.assert_close(p._scene_state.peek_prior(5), scene[:, 1])
     p.predict_action_chunk(make_batch(p.config, b=1, seed=2, with_actions=False), noise=noise, executed_steps=8)
