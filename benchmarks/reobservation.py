@@ -1,0 +1,179 @@
+"""Re-observing off the trained key frames: fixed against sampled key-frame offsets (`--policy.key_frame_sampling`).
+
+    python benchmarks/reobservation.py --data runs/data/reach_rand400 --repo-id local/reach_rand \
+        --steps 1800 --out runs/reobservation
+
+The paper trains the scene branch only at fixed key-frame offsets {k_i}, so a deployment that re-observes after
+another count writes back a prior the model never learned to read (with fixed offsets the nearest key frame is
+taken). Two policies are trained on the same recording and budget, both with 4 actions per call (key frames
+2, 3, 4 when fixed): one with fixed offsets, one with sampled offsets. Each is then evaluated re-observing every
+4, 8, 12 and 16 steps (`--policy.n_action_steps`), by LeRobot's own `lerobot-eval`, as trained and with every view
+dropped, on the same evaluation seeds. Per setting it also replays episodes in-process and reports the prior
+mismatch:
+  - cold gap: how far the written-back prior moves s_p from the s_p the cold (first-chunk) prior gives on the
+    same observation (0: the prior is ignored);
+  - carried gap: how far the observation moves s_p from the written-back prior (`prior_mismatch`, the figure
+    `last_chunk_info` reports; 0: the previous chunk predicted this scene).
+Both are mean squared differences of standardized slots (about 2 for unrelated scenes).
+
+Stages are skipped when their output exists, so a stopped run resumes. Writes `<out>/result.json`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import evidence  # noqa: E402  lerobot-train / lerobot-eval runners shared by the benchmarks
+
+VARIANTS = {
+    "fixed": evidence.Row(preset="ablation_full.json", note="the paper's fixed key-frame offsets (2, 3, 4)"),
+    "sampled": evidence.Row(preset="ablation_full.json", train_args=("--policy.key_frame_sampling=sampled",),
+                            note="per-sample key-frame offsets from 1..16, the offset embedded"),
+}
+
+
+def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episodes: int, seed: int) -> dict:
+    """Cold and carried gaps at every chunk with a carried prior, over in-process episodes."""
+    import gymnasium as gym
+    import torch
+    from lerobot.envs.utils import preprocess_observation
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
+    from lerobot_evoscene.envs.registration import GYM_IDS
+    from lerobot_evoscene.model.scene_prefix import standardize
+    from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+
+    cfg = EvoSceneConfig.from_pretrained(checkpoint)
+    cfg.n_action_steps = interval
+    policy = EvoScenePolicy.from_pretrained(checkpoint, config=cfg)
+    policy.eval()
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    env = gym.make(GYM_IDS[task], randomized=randomized)
+    cold_gap, carried_gap = [], []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        policy.reset()
+        for _ in range(env.unwrapped._max_episode_steps):
+            batch = preprocess_observation({"pixels": {k: v[None] for k, v in obs["pixels"].items()},
+                                            "agent_pos": obs["agent_pos"][None]})
+            batch["task"] = [env.unwrapped.task_description]
+            batch = pre(batch)
+            planning = not policy._queue
+            with torch.no_grad():
+                action = post(policy.select_action(batch))[0].numpy()
+                info = policy.last_chunk_info
+                if planning and info["prior_mismatch"] is not None:
+                    inp = policy._inputs(batch, training=False)
+                    cold = policy.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask,
+                                                      policy.model.first_chunk_prior(1)).s_p
+                    cold_gap.append(float(((standardize(info["s_p"]) - standardize(cold)) ** 2).mean()))
+                    carried_gap.append(float(info["prior_mismatch"].max()))
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                break
+    env.close()
+    return {"episodes": episodes, "chunks": len(cold_gap),
+            "cold_gap_mean": round(statistics.mean(cold_gap), 4) if cold_gap else None,
+            "carried_gap_mean": round(statistics.mean(carried_gap), 4) if carried_gap else None}
+
+
+def main(argv: list[str] | None = None) -> None:
+    from lerobot_evoscene.envs.tasks import make_task
+    from lerobot_evoscene.tools.demo import run_side_by_side
+    from lerobot_evoscene.tools.success_stats import wilson_interval
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", type=Path, required=True, help="a recording of the task, teacher data included")
+    p.add_argument("--repo-id", required=True)
+    p.add_argument("--task", default="reach")
+    p.add_argument("--randomized", action=argparse.BooleanOptionalAction, default=True)
+    p.add_argument("--intervals", default="4,8,12,16", help="re-observation periods to evaluate")
+    p.add_argument("--mismatch-episodes", type=int, default=10)
+    p.add_argument("--parallel-evals", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--steps", type=int, default=1800, help="lerobot-train steps of each variant")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--eval-episodes", type=int, default=50)
+    p.add_argument("--eval-seed", type=int, default=5000)
+    p.add_argument("--train-arg", action="append", default=[], help="extra lerobot-train argument for both")
+    args = p.parse_args(argv)
+    out = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    s = evidence.Settings(out=out, steps=args.steps, batch_size=args.batch_size, eval_episodes=args.eval_episodes,
+                          eval_seed=args.eval_seed, extra_train_args=args.train_arg)
+    intervals = [int(x) for x in args.intervals.split(",")]
+    data = args.data.resolve()
+    name = args.repo_id.split("/")[-1]
+    t0 = time.time()
+
+    # Training: both variants side by side (one teacher file serves both, computed first).
+    train_dirs = {v: out / v / "train" for v in VARIANTS}
+    for d in train_dirs.values():
+        d.parent.mkdir(exist_ok=True)
+    evidence.prepare_teachers(VARIANTS["fixed"], evidence.train_args(s, VARIANTS["fixed"], data, name, args.seed,
+                                                                     train_dirs["fixed"]), data, name)
+    with ThreadPoolExecutor(len(VARIANTS)) as pool:
+        futures = {v: pool.submit(evidence.train_once, s, row, data, name, args.seed, train_dirs[v])
+                   for v, row in VARIANTS.items()}
+        train = {v: f.result() for v, f in futures.items()}
+    ckpts = {v: d / "checkpoints" / "last" / "pretrained_model" for v, d in train_dirs.items()}
+
+    # lerobot-eval: every (variant, interval), as trained and blind, a few side by side.
+    cell = evidence.Cell(args.task, args.randomized)
+    runs = {f"{v}_every{n}_{kind}": (v, n, dropout) for v in VARIANTS for n in intervals
+            for kind, dropout in (("trained", 0.0), ("blind", 1.0))}
+    todo = {k: (evidence.eval_command(s, cell, ckpts[v], out / "eval" / k, d, (f"--policy.n_action_steps={n}",)),
+                out / "eval" / f"{k}.log")
+            for k, (v, n, d) in runs.items() if not (out / "eval" / k / "eval_info.json").is_file()}
+    (out / "eval").mkdir(exist_ok=True)
+    names = list(todo)
+    for i in range(0, len(names), args.parallel_evals):
+        run_side_by_side({k: todo[k] for k in names[i:i + args.parallel_evals]}, env=evidence.ENV)
+    evals = {k: evidence.read_successes(out / "eval" / k) for k in runs}
+
+    # In-process prior mismatch per (variant, interval).
+    gaps_file = out / "mismatch.json"
+    gaps = json.loads(gaps_file.read_text()) if gaps_file.is_file() else {}
+    for v in VARIANTS:
+        for n in intervals:
+            key = f"{v}_every{n}"
+            if key not in gaps:
+                gaps[key] = mismatch(ckpts[v], args.task, args.randomized, n, args.mismatch_episodes,
+                                     args.eval_seed)
+                gaps_file.write_text(json.dumps(gaps, indent=2) + "\n")
+                print(f"  {key}: {gaps[key]}", flush=True)
+
+    def rate(k):
+        e = evals[k]
+        lo, hi = wilson_interval(sum(e["successes"]), e["n"])
+        return {"successes": sum(e["successes"]), "n": e["n"], "pc": e["pc_success"],
+                "wilson95": [round(100 * lo, 1), round(100 * hi, 1)]}
+
+    table = {f"{v}_every{n}": {"variant": v, "every": n, "trained": rate(f"{v}_every{n}_trained"),
+                               "blind": rate(f"{v}_every{n}_blind"), **gaps[f"{v}_every{n}"]}
+             for v in VARIANTS for n in intervals}
+    result = {"task": args.task, "randomized": args.randomized, "data": str(args.data), "steps": args.steps,
+              "batch_size": args.batch_size, "eval_seed": args.eval_seed, "chance": make_task(args.task).chance,
+              "variants": {v: {"note": r.note, "train": train[v]} for v, r in VARIANTS.items()},
+              "settings": table, "wall_s_this_run": round(time.time() - t0, 1)}
+    (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    print(f"\n{'setting':<18} {'success':<16} {'blind':<14} {'cold gap':<9} carried gap")
+    for k, r in table.items():
+        t, b = r["trained"], r["blind"]
+        print(f"{k:<18} {t['pc']:>3.0f}% ({t['wilson95'][0]:.0f}-{t['wilson95'][1]:.0f})   "
+              f"{b['pc']:>3.0f}% ({b['wilson95'][0]:.0f}-{b['wilson95'][1]:.0f})   "
+              f"{r['cold_gap_mean']!s:<9} {r['carried_gap_mean']}")
+    print(f"chance {result['chance']}; wall this run {result['wall_s_this_run'] / 60:.1f} min")
+
+
+if __name__ == "__main__":
+    main()
