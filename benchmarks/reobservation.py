@@ -1,20 +1,22 @@
 """Re-observing off the trained key frames: fixed against sampled key-frame offsets (`--policy.key_frame_sampling`).
 
     python benchmarks/reobservation.py --data runs/data/reach_rand400 --repo-id local/reach_rand \
-        --steps 1800 --out runs/reobservation
+        --steps 2000 --out runs/reobservation
 
 The paper trains the scene branch only at fixed key-frame offsets {k_i}, so a deployment that re-observes after
 another count writes back a prior the model never learned to read (with fixed offsets the nearest key frame is
 taken). Two policies are trained on the same recording and budget, both with 4 actions per call (key frames
 2, 3, 4 when fixed): one with fixed offsets, one with sampled offsets. Each is then evaluated re-observing every
-4, 8, 12 and 16 steps (`--policy.n_action_steps`), by LeRobot's own `lerobot-eval`, as trained and with every view
-dropped, on the same evaluation seeds. Per setting it also replays episodes in-process and reports the prior
+4, 8, 12 and 16 steps (`--policy.n_action_steps`) by LeRobot's own `lerobot-eval`, on the same evaluation seeds:
+as trained (recurrent prior), with the cold prior at every call, and with every view dropped. Per setting it also replays episodes in-process and reports the prior
 mismatch:
   - cold gap: how far the written-back prior moves s_p from the s_p the cold (first-chunk) prior gives on the
     same observation (0: the prior is ignored);
   - carried gap: how far the observation moves s_p from the written-back prior (`prior_mismatch`, the figure
-    `last_chunk_info` reports; 0: the previous chunk predicted this scene).
-Both are mean squared differences of standardized slots (about 2 for unrelated scenes).
+    `last_chunk_info` reports; 0: the previous chunk predicted this scene);
+both mean squared differences of standardized slots (about 2 for unrelated scenes); and
+  - action gap: the same chunk denoised from the written-back and from the cold prior with one shared noise,
+    mean |difference| over mean |action| (0: the prior does not reach the actions).
 
 Stages are skipped when their output exists, so a stopped run resumes. Writes `<out>/result.json`.
 """
@@ -57,7 +59,7 @@ def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episo
     policy.eval()
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     env = gym.make(GYM_IDS[task], randomized=randomized)
-    cold_gap, carried_gap = [], []
+    cold_gap, carried_gap, action_gap = [], [], []
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)
         policy.reset()
@@ -67,6 +69,7 @@ def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episo
             batch["task"] = [env.unwrapped.task_description]
             batch = pre(batch)
             planning = not policy._queue
+            carried = policy.scene_prior  # the prior this call starts from, if it plans
             with torch.no_grad():
                 action = post(policy.select_action(batch))[0].numpy()
                 info = policy.last_chunk_info
@@ -76,13 +79,20 @@ def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episo
                                                       policy.model.first_chunk_prior(1)).s_p
                     cold_gap.append(float(((standardize(info["s_p"]) - standardize(cold)) ** 2).mean()))
                     carried_gap.append(float(info["prior_mismatch"].max()))
+                    # The same chunk from both priors with one shared noise: what the prior does to the actions.
+                    torch.manual_seed(len(action_gap))
+                    noise = policy._noise(1, inp.state.device)
+                    a_carried, _ = policy._sample(inp, carried, noise)
+                    a_cold, _ = policy._sample(inp, policy.model.first_chunk_prior(1), noise)
+                    action_gap.append(float((a_carried - a_cold).abs().mean() / a_cold.abs().mean()))
             obs, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 break
     env.close()
     return {"episodes": episodes, "chunks": len(cold_gap),
             "cold_gap_mean": round(statistics.mean(cold_gap), 4) if cold_gap else None,
-            "carried_gap_mean": round(statistics.mean(carried_gap), 4) if carried_gap else None}
+            "carried_gap_mean": round(statistics.mean(carried_gap), 4) if carried_gap else None,
+            "action_gap_mean": round(statistics.mean(action_gap), 4) if action_gap else None}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -127,13 +137,15 @@ def main(argv: list[str] | None = None) -> None:
         train = {v: f.result() for v, f in futures.items()}
     ckpts = {v: d / "checkpoints" / "last" / "pretrained_model" for v, d in train_dirs.items()}
 
-    # lerobot-eval: every (variant, interval), as trained and blind, a few side by side.
+    # lerobot-eval: every (variant, interval) as trained, with every view dropped and with the cold prior at every
+    # call (what the carried prior changes), a few side by side.
     cell = evidence.Cell(args.task, args.randomized)
-    runs = {f"{v}_every{n}_{kind}": (v, n, dropout) for v in VARIANTS for n in intervals
-            for kind, dropout in (("trained", 0.0), ("blind", 1.0))}
-    todo = {k: (evidence.eval_command(s, cell, ckpts[v], out / "eval" / k, d, (f"--policy.n_action_steps={n}",)),
+    kinds = {"trained": (0.0, ()), "blind": (1.0, ()), "cold_prior": (0.0, ("--policy.prior_mode=cold",))}
+    runs = {f"{v}_every{n}_{kind}": (v, n, dropout, extra) for v in VARIANTS for n in intervals
+            for kind, (dropout, extra) in kinds.items()}
+    todo = {k: (evidence.eval_command(s, cell, ckpts[v], out / "eval" / k, d, (f"--policy.n_action_steps={n}", *x)),
                 out / "eval" / f"{k}.log")
-            for k, (v, n, d) in runs.items() if not (out / "eval" / k / "eval_info.json").is_file()}
+            for k, (v, n, d, x) in runs.items() if not (out / "eval" / k / "eval_info.json").is_file()}
     (out / "eval").mkdir(exist_ok=True)
     names = list(todo)
     for i in range(0, len(names), args.parallel_evals):
@@ -161,17 +173,37 @@ def main(argv: list[str] | None = None) -> None:
     table = {f"{v}_every{n}": {"variant": v, "every": n, "trained": rate(f"{v}_every{n}_trained"),
                                "blind": rate(f"{v}_every{n}_blind"), **gaps[f"{v}_every{n}"]}
              for v in VARIANTS for n in intervals}
+    def paired(a: str, b: str) -> dict:
+        """b against a on the same evaluation episodes: points, episodes won and lost, sign-test p."""
+        x, y = evals[a]["successes"], evals[b]["successes"]
+        won, lost = sum(q and not p for p, q in zip(x, y)), sum(p and not q for p, q in zip(x, y))
+        return {"pts": round(100 * (sum(y) - sum(x)) / len(x), 1), "won": won, "lost": lost,
+                "sign_test_p": round(evidence.sign_test_p(won, lost), 3)}
+
+    for v in VARIANTS:
+        for n in intervals:
+            row = table[f"{v}_every{n}"]
+            row["cold_prior"] = rate(f"{v}_every{n}_cold_prior")
+            row["recurrent_vs_cold_prior"] = paired(f"{v}_every{n}_cold_prior", f"{v}_every{n}_trained")
+    for n in intervals:
+        table[f"sampled_every{n}"]["vs_fixed"] = paired(f"fixed_every{n}_trained", f"sampled_every{n}_trained")
     result = {"task": args.task, "randomized": args.randomized, "data": str(args.data), "steps": args.steps,
               "batch_size": args.batch_size, "eval_seed": args.eval_seed, "chance": make_task(args.task).chance,
               "variants": {v: {"note": r.note, "train": train[v]} for v, r in VARIANTS.items()},
               "settings": table, "wall_s_this_run": round(time.time() - t0, 1)}
     (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
-    print(f"\n{'setting':<18} {'success':<16} {'blind':<14} {'cold gap':<9} carried gap")
+    def pc(r):
+        return f"{r['pc']:.0f}% ({r['wilson95'][0]:.0f}-{r['wilson95'][1]:.0f})"
+
+    def diff(d):
+        return f"{d['pts']:+.0f} pts ({d['won']}/{d['lost']}, p={d['sign_test_p']:.2f})" if d else "-"
+
+    print("\n| setting | recurrent prior | every view dropped | cold prior | recurrent - cold | sampled - fixed "
+          "| cold gap | carried gap | action gap |\n|---|---|---|---|---|---|---|---|---|")
     for k, r in table.items():
-        t, b = r["trained"], r["blind"]
-        print(f"{k:<18} {t['pc']:>3.0f}% ({t['wilson95'][0]:.0f}-{t['wilson95'][1]:.0f})   "
-              f"{b['pc']:>3.0f}% ({b['wilson95'][0]:.0f}-{b['wilson95'][1]:.0f})   "
-              f"{r['cold_gap_mean']!s:<9} {r['carried_gap_mean']}")
+        print(f"| {k} | {pc(r['trained'])} | {pc(r['blind'])} | {pc(r['cold_prior'])} | "
+              f"{diff(r['recurrent_vs_cold_prior'])} | {diff(r.get('vs_fixed'))} | {r['cold_gap_mean']} | "
+              f"{r['carried_gap_mean']} | {r['action_gap_mean']} |")
     print(f"chance {result['chance']}; wall this run {result['wall_s_this_run'] / 60:.1f} min")
 
 
