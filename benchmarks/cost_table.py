@@ -94,7 +94,7 @@ def training_batch(policy) -> dict:
     cfg = policy.config
     batch = observation(policy, BATCH)
     steps = getattr(cfg, "n_obs_steps", 1)
-    if steps > 1:  # Diffusion Policy reads a short observation history
+    if hasattr(cfg, "horizon"):  # Diffusion Policy reads an observation history, even of one step
         batch = {k: (v[:, None].expand(-1, steps, *v.shape[1:]).contiguous() if k.startswith("observation.images")
                      or k == "observation.state" else v) for k, v in batch.items()}
     horizon = getattr(cfg, "horizon", None) or cfg.chunk_size

@@ -64,14 +64,15 @@ ROWS: dict[str, Row] = {
                 note="rep, pred, geo, recurrent prior, carried (warm) training prior"),
     "act": Row(policy_type="act", train_args=(
         "--policy.pretrained_backbone_weights=null", f"--policy.chunk_size={CHUNK}",
-        f"--policy.n_action_steps={EXECUTED}", "--policy.dim_model=256", "--policy.n_encoder_layers=2",
-        "--policy.dim_feedforward=1024"), note="LeRobot ACT, random-init ResNet-18"),
+        f"--policy.n_action_steps={EXECUTED}", "--policy.dim_model=128", "--policy.n_heads=4",
+        "--policy.dim_feedforward=512", "--policy.n_encoder_layers=1", "--policy.n_vae_encoder_layers=1"),
+        note="LeRobot ACT, random-init ResNet-18 (its cost floor: benchmarks/peer_sizing.py)"),
     "diffusion": Row(policy_type="diffusion", train_args=(
         "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",
-        "--policy.down_dims=[64,128,256]", "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=10",
-        "--policy.crop_shape=[84,84]", "--policy.use_separate_rgb_encoder_per_camera=false",
+        "--policy.down_dims=[32,64,128]", "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=10",
+        "--policy.crop_shape=[84,84]", "--policy.use_separate_rgb_encoder_per_camera=false", "--policy.n_obs_steps=1",
         f"--policy.horizon={CHUNK}", f"--policy.n_action_steps={EXECUTED}"),
-        note="LeRobot Diffusion Policy, random-init ResNet-18 with GroupNorm, 10-step DDIM"),
+        note="LeRobot Diffusion Policy, random-init ResNet-18 with GroupNorm, 10-step DDIM, one observation step"),
 }
 
 
