@@ -10,6 +10,7 @@ from helpers import tiny_config
 from lerobot.configs.train import TrainPipelineConfig
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
+from lerobot_evoscene.model.backbone import QWEN2_5_VL_3B_SIZES
 from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
 
 PRESETS = sorted((Path(__file__).parents[1] / "policy_configs").glob("*.json"))
@@ -30,9 +31,7 @@ def test_tiny_and_paper_presets_exist():
 def paper_policy_on_meta() -> EvoScenePolicy:
     """The paper preset at Qwen2.5-VL-3B's dimensions, random init on the meta device (no weights), no hooks."""
     fields = json.loads((PRESETS[0].parent / "evoscene_paper.json").read_text())["policy"]
-    sizes = dict(pretrained_backbone_path=None, vlm_hidden_size=2048, vlm_num_layers=36, vlm_num_heads=16,
-                 vlm_num_kv_heads=2, vlm_intermediate_size=11008, vlm_vocab_size=151936, vlm_rms_norm_eps=1e-6,
-                 vision_depth=32, vision_hidden_size=1280, vision_num_heads=16, vision_intermediate_size=3420)
+    sizes = QWEN2_5_VL_3B_SIZES
     drop = ("type", "device", "pretrained_backbone_path", "dtype", "loss_hooks")
     keep = {k: v for k, v in fields.items() if k not in drop}
     cfg = tiny_config(**{**keep, **sizes})

@@ -21,6 +21,15 @@ from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConf
 logger = logging.getLogger(__name__)
 
 
+# Qwen2.5-VL-3B-Instruct's sizes as config fields: the paper's architecture with random weights (no download),
+# for memory and latency measurements and weight-free shape checks.
+QWEN2_5_VL_3B_SIZES = dict(
+    pretrained_backbone_path=None, vlm_hidden_size=2048, vlm_num_layers=36, vlm_num_heads=16, vlm_num_kv_heads=2,
+    vlm_intermediate_size=11008, vlm_vocab_size=151936, vlm_rms_norm_eps=1e-6,
+    vision_depth=32, vision_hidden_size=1280, vision_num_heads=16, vision_intermediate_size=3420,
+)
+
+
 @dataclass(frozen=True)
 class BackboneDims:
     hidden_size: int
