@@ -42,7 +42,7 @@ VARIANTS = {
 
 
 def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episodes: int, seed: int) -> dict:
-    """Cold and carried gaps at every chunk with a carried prior, over in-process episodes."""
+    """Cold, carried and action gaps at every chunk that starts from a carried prior, over in-process episodes."""
     import gymnasium as gym
     import torch
     from lerobot.envs.utils import preprocess_observation
