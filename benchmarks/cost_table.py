@@ -54,7 +54,8 @@ def overrides(args: tuple[str, ...]) -> dict:
     return out
 
 
-def build(row: str):
+def build(row: str, extra: dict | None = None):
+    """The row's policy on the suite's features; `extra` overrides config fields of a peer row's arguments."""
     inputs, outputs = features()
     torch.manual_seed(0)
     if row.startswith("evoscene"):
@@ -71,12 +72,13 @@ def build(row: str):
         from lerobot.policies.act.configuration_act import ACTConfig
         from lerobot.policies.act.modeling_act import ACTPolicy
 
-        return ACTPolicy(ACTConfig(input_features=inputs, output_features=outputs, **overrides(ROWS["act"].train_args)))
+        return ACTPolicy(ACTConfig(input_features=inputs, output_features=outputs,
+                                   **{**overrides(ROWS["act"].train_args), **(extra or {})}))
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 
     return DiffusionPolicy(DiffusionConfig(input_features=inputs, output_features=outputs,
-                                           **overrides(ROWS["diffusion"].train_args)))
+                                           **{**overrides(ROWS["diffusion"].train_args), **(extra or {})}))
 
 
 def observation(policy, b: int) -> dict:
@@ -102,6 +104,16 @@ def training_batch(policy) -> dict:
     batch["action_is_pad"] = torch.zeros(BATCH, horizon, dtype=torch.bool)
     batch["index"] = torch.arange(BATCH)
     return batch
+
+
+def training_step(policy, opt, batch) -> float:
+    """Seconds of one forward + backward + optimizer step."""
+    t = time.perf_counter()
+    loss, _ = policy.forward(batch)
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    return time.perf_counter() - t
 
 
 def folder_mib(path: Path) -> float:
@@ -132,13 +144,9 @@ def measure_row(row: str, repeats: int) -> dict:
     batch = training_batch(policy)
     step = []
     for i in range(max(3, repeats // 4) + 1):
-        t = time.perf_counter()
-        loss, _ = policy.forward(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+        t = training_step(policy, opt, batch)
         if i:
-            step.append(time.perf_counter() - t)
+            step.append(t)
     return {"row": row, "params": params, **sizes, "chunk_ms_batch1": 1000 * statistics.median(chunk),
             "train_step_s_batch8": statistics.median(step), "peak_rss_mib_inference": rss_inference,
             "peak_rss_mib_training": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}

@@ -250,6 +250,23 @@ def sign_test_p(wins: int, losses: int) -> float:
     return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
 
 
+def paired_difference(successes: list[bool], against: list[bool]) -> dict:
+    """`successes` against `against` on the same episodes: points, episodes won and lost, sign-test p."""
+    pairs = list(zip(successes, against, strict=True))
+    won, lost = sum(a and not b for a, b in pairs), sum(b and not a for a, b in pairs)
+    return {"diff_pc": round(100 * (won - lost) / len(pairs), 1), "won": won, "lost": lost,
+            "sign_test_p": round(sign_test_p(won, lost), 4)}
+
+
+def success_rate(successes: list[bool]) -> dict:
+    """Per-episode successes -> rate in percent with its 95% Wilson interval."""
+    from lerobot_evoscene.tools.success_stats import wilson_interval
+
+    k, n = sum(successes), len(successes)
+    lo, hi = wilson_interval(k, n)
+    return {"pc": round(100 * k / n, 1), "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)], "n": n}
+
+
 def report(out: Path, baseline: str = "baseline") -> dict:
     from lerobot_evoscene.tools.success_stats import wilson_interval
 
@@ -267,11 +284,7 @@ def report(out: Path, baseline: str = "baseline") -> dict:
         base = next((b for b in cells if b["task"] == c["task"] and b["seed"] == c["seed"] and b["row"] == baseline
                      and b["eval_seed"] == c["eval_seed"]), None)
         if base is not None and c["row"] != baseline and base["eval"]["trained"]["n"] == t["n"]:
-            pairs = list(zip(t["successes"], base["eval"]["trained"]["successes"], strict=True))
-            wins = sum(a and not b for a, b in pairs)
-            losses = sum(b and not a for a, b in pairs)
-            entry["vs_baseline"] = {"diff_pc": round(100 * (wins - losses) / len(pairs), 1), "won": wins,
-                                    "lost": losses, "sign_test_p": round(sign_test_p(wins, losses), 4)}
+            entry["vs_baseline"] = paired_difference(t["successes"], base["eval"]["trained"]["successes"])
         rows.append(entry)
     result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows
                                                           if not ROWS[r["row"]].eval_of), 1)}

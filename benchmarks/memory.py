@@ -160,8 +160,6 @@ def success_by_cue(task: str, successes: list[bool], eval_seed: int) -> dict[str
 
 
 def report(out: Path) -> dict:
-    from lerobot_evoscene.tools.success_stats import wilson_interval
-
     cells = [json.loads(f.read_text()) for f in sorted(out.glob("*/*/seed*/cell.json"))]
     rows = []
     for c in cells:
@@ -169,18 +167,13 @@ def report(out: Path) -> dict:
                  "chance_pc": round(100 * c["chance"], 1), "train_min": round(c["train"]["train_wall_s"] / 60, 1),
                  "updt_s": c["train"]["updt_s"]}
         for name, e in c["evals"].items():
-            k = sum(e["successes"])
-            lo, hi = wilson_interval(k, e["n"])
-            entry[name] = {"pc": round(100 * k / e["n"], 1), "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)],
-                           "n": e["n"]}
+            entry[name] = evidence.success_rate(e["successes"])
         entry["recurrent_by_cue"] = success_by_cue(c["task"], c["evals"]["recurrent"]["successes"], c["eval_seed"])
         for name, other in PAIRS:
             if other not in c["evals"]:
                 continue
-            pairs = list(zip(c["evals"][name]["successes"], c["evals"][other]["successes"], strict=True))
-            won, lost = sum(a and not b for a, b in pairs), sum(b and not a for a, b in pairs)
-            entry[f"{name}_vs_{other}"] = {"diff_pc": round(100 * (won - lost) / len(pairs), 1), "won": won,
-                                           "lost": lost, "sign_test_p": round(evidence.sign_test_p(won, lost), 4)}
+            entry[f"{name}_vs_{other}"] = evidence.paired_difference(c["evals"][name]["successes"],
+                                                                     c["evals"][other]["successes"])
         rows.append(entry)
     result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows), 1)}
     (out / "report.json").write_text(json.dumps(result, indent=2) + "\n")

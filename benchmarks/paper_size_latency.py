@@ -27,7 +27,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from chunk_latency import VIEWS, chunk_seconds, make_obs, write_report  # noqa: E402
+from chunk_latency import build_policy, chunk_seconds, make_obs, write_report  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -41,23 +41,12 @@ def matmul_gflops(dtype: torch.dtype, m: int = 256, k: int = 2048, n: int = 4096
     return 2 * m * k * n * 3 / (time.perf_counter() - t) / 1e9
 
 
-def build(preset: Path, tiny: bool, resolution: int, **overrides):
-    from lerobot.configs.types import FeatureType, PolicyFeature
-
-    from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
+def build(preset: Path, tiny: bool, resolution: int, scene_tokens: bool, **overrides):
     from lerobot_evoscene.model.backbone import QWEN2_5_VL_3B_SIZES
-    from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
 
-    fields = json.loads(preset.read_text())["policy"]
-    fields = {k: v for k, v in fields.items() if k not in ("type", "pretrained_backbone_path")}
-    fields.update(device="cpu", dtype="float32", loss_hooks=[], **({} if tiny else QWEN2_5_VL_3B_SIZES), **overrides)
-    fields["input_features"] = {
-        **{f"observation.images.{v}": PolicyFeature(FeatureType.VISUAL, (3, resolution, resolution)) for v in VIEWS},
-        "observation.state": PolicyFeature(FeatureType.STATE, (10,)),
-    }
-    fields["output_features"] = {"action": PolicyFeature(FeatureType.ACTION, (4,))}
-    torch.manual_seed(0)
-    return EvoScenePolicy(EvoSceneConfig(**fields)).eval()
+    sizes = {"pretrained_backbone_path": None, **({} if tiny else QWEN2_5_VL_3B_SIZES)}
+    return build_policy(str(preset), scene_tokens, "cpu", resolution, dtype="float32", loss_hooks=[], **sizes,
+                        **overrides)
 
 
 def timed(policy, obs, repeats: int, executed: int | None) -> list[float]:
@@ -79,7 +68,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"matmul GFLOPS on this CPU: {rates}", flush=True)
 
     t0 = time.time()
-    policy = build(preset, a.tiny, resolution, key_frame_sampling="sampled", prior_mode="recurrent")
+    policy = build(preset, a.tiny, resolution, True, key_frame_sampling="sampled")
     cfg = policy.config
     params_on = sum(p.numel() for p in policy.parameters())
     off_grid = a.off_grid or next(k for k in range(cfg.chunk_size // 2, 0, -1) if k not in cfg.key_frame_offsets)
@@ -94,8 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     gc.collect()
 
     t0 = time.time()
-    bare = build(preset, a.tiny, resolution, scene_prefix=False, scene_tokens=False, prior_mode="cold",
-                 train_prior_mode="cold")
+    bare = build(preset, a.tiny, resolution, False, scene_prefix=False, train_prior_mode="cold")
     params_off = sum(p.numel() for p in bare.parameters())
     print(f"built the no-prefix policy ({params_off / 1e9:.2f} B parameters) in {time.time() - t0:.0f} s", flush=True)
     no_prefix = timed(bare, obs, a.repeats, None)

@@ -16,14 +16,12 @@ import argparse
 import json
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import cost_table  # noqa: E402  synthetic suite-shaped inputs and the rows' builders
-from evidence import ROWS  # noqa: E402
 
 # name -> (row, size overrides on top of the evidence row's arguments); {} is the evidence row itself.
 CANDIDATES: dict[str, tuple[str, dict]] = {
@@ -38,23 +36,6 @@ CANDIDATES: dict[str, tuple[str, dict]] = {
 }
 
 
-def build(row: str, extra: dict):
-    if not extra:
-        return cost_table.build(row)
-    inputs, outputs = cost_table.features()
-    torch.manual_seed(0)
-    fields = {**cost_table.overrides(ROWS[row].train_args), **extra}
-    if row == "act":
-        from lerobot.policies.act.configuration_act import ACTConfig
-        from lerobot.policies.act.modeling_act import ACTPolicy
-
-        return ACTPolicy(ACTConfig(input_features=inputs, output_features=outputs, **fields))
-    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
-    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
-
-    return DiffusionPolicy(DiffusionConfig(input_features=inputs, output_features=outputs, **fields))
-
-
 class Stepper:
     def __init__(self, policy):
         self.policy = policy.train()
@@ -63,12 +44,7 @@ class Stepper:
         self.params = sum(p.numel() for p in policy.parameters())
 
     def step(self) -> float:
-        t = time.perf_counter()
-        loss, _ = self.policy.forward(self.batch)
-        self.opt.zero_grad()
-        loss.backward()
-        self.opt.step()
-        return time.perf_counter() - t
+        return cost_table.training_step(self.policy, self.opt, self.batch)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -77,7 +53,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, default=None)
     a = p.parse_args(argv)
     steppers = {"evoscene tiny (no heads)": Stepper(cost_table.build("evoscene"))}
-    steppers.update({name: Stepper(build(row, extra)) for name, (row, extra) in CANDIDATES.items()})
+    steppers.update({name: Stepper(cost_table.build(row, extra)) for name, (row, extra) in CANDIDATES.items()})
     times = {name: [] for name in steppers}
     for r in range(a.rounds + 1):
         for name, s in steppers.items():

@@ -98,7 +98,6 @@ def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episo
 def main(argv: list[str] | None = None) -> None:
     from lerobot_evoscene.envs.tasks import make_task
     from lerobot_evoscene.tools.demo import run_side_by_side
-    from lerobot_evoscene.tools.success_stats import wilson_interval
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, required=True, help="a recording of the task, teacher data included")
@@ -165,20 +164,13 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"  {key}: {gaps[key]}", flush=True)
 
     def rate(k):
-        e = evals[k]
-        lo, hi = wilson_interval(sum(e["successes"]), e["n"])
-        return {"successes": sum(e["successes"]), "n": e["n"], "pc": e["pc_success"],
-                "wilson95": [round(100 * lo, 1), round(100 * hi, 1)]}
+        return evidence.success_rate(evals[k]["successes"])
 
     table = {f"{v}_every{n}": {"variant": v, "every": n, "trained": rate(f"{v}_every{n}_trained"),
                                "blind": rate(f"{v}_every{n}_blind"), **gaps[f"{v}_every{n}"]}
              for v in VARIANTS for n in intervals}
-    def paired(a: str, b: str) -> dict:
-        """b against a on the same evaluation episodes: points, episodes won and lost, sign-test p."""
-        x, y = evals[a]["successes"], evals[b]["successes"]
-        won, lost = sum(q and not p for p, q in zip(x, y)), sum(p and not q for p, q in zip(x, y))
-        return {"pts": round(100 * (sum(y) - sum(x)) / len(x), 1), "won": won, "lost": lost,
-                "sign_test_p": round(evidence.sign_test_p(won, lost), 3)}
+    def paired(a: str, b: str) -> dict:  # b against a on the same evaluation episodes
+        return evidence.paired_difference(evals[b]["successes"], evals[a]["successes"])
 
     for v in VARIANTS:
         for n in intervals:
@@ -193,10 +185,10 @@ def main(argv: list[str] | None = None) -> None:
               "settings": table, "wall_s_this_run": round(time.time() - t0, 1)}
     (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
     def pc(r):
-        return f"{r['pc']:.0f}% ({r['wilson95'][0]:.0f}-{r['wilson95'][1]:.0f})"
+        return f"{r['pc']:.0f}% ({r['wilson_95_pc'][0]:.0f}-{r['wilson_95_pc'][1]:.0f})"
 
     def diff(d):
-        return f"{d['pts']:+.0f} pts ({d['won']}/{d['lost']}, p={d['sign_test_p']:.2f})" if d else "-"
+        return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, p={d['sign_test_p']:.2f})" if d else "-"
 
     print("\n| setting | recurrent prior | every view dropped | cold prior | recurrent - cold | sampled - fixed "
           "| cold gap | carried gap | action gap |\n|---|---|---|---|---|---|---|---|---|")

@@ -144,12 +144,10 @@ def print_table(summary: dict) -> None:
     for name in summary["conditions"]:
         off, on = summary["results"][f"{name}/off"], summary["results"][f"{name}/on"]
         cal = summary["calibration"][name]
-        won = sum(b and not a for a, b in zip(off["successes"], on["successes"], strict=True))
-        lost = sum(a and not b for a, b in zip(off["successes"], on["successes"], strict=True))
-        diff = 100 * (won - lost) / len(off["successes"])
+        d = evidence.paired_difference(on["successes"], off["successes"])
         print(f"| {name} | {off['pc']:.0f}% ({off['wilson_95_pc'][0]:.0f}-{off['wilson_95_pc'][1]:.0f}) | "
-              f"{on['pc']:.0f}% ({on['wilson_95_pc'][0]:.0f}-{on['wilson_95_pc'][1]:.0f}) | {diff:+.0f} pts "
-              f"({won}/{lost}, p={evidence.sign_test_p(won, lost):.2f}) | {on['replans']} | "
+              f"{on['pc']:.0f}% ({on['wilson_95_pc'][0]:.0f}-{on['wilson_95_pc'][1]:.0f}) | {d['diff_pc']:+.0f} pts "
+              f"({d['won']}/{d['lost']}, p={d['sign_test_p']:.2f}) | {on['replans']} | "
               f"{cal['median']:.3f} / {cal['q90']:.3f} |")
     print(f"wall: {summary['wall_min']} min")
 
