@@ -143,6 +143,10 @@ class EvoSceneConfig(PreTrainedConfig):
     # queries follow the teacher's patch grid and keep their sizes.
     keypoint_route: str = "both"
     keypoint_channels: int = 16  # width of the conv stem
+    # Each keypoint also says how strongly its feature fired (a soft maximum of its logit map), so what is in
+    # view (a lamp's colour) reaches the policy beside where it is; the state route's input then grows by
+    # V*K*3. See model/visual_keypoints.py.
+    keypoint_presence: bool = False
     # Training augmentation: shift every view by up to this many pixels (edge-replicated), per sample; 0 = off.
     random_shift_px: int = 0
 

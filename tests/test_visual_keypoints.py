@@ -52,6 +52,58 @@ def test_spatial_softmax_finds_a_bright_square():
     assert (kp[0, 0] < -0.3).all() and (kp[1, 0] > 0.3).all(), kp
 
 
+def red_stem(presence: bool) -> KeypointStem:
+    """A stem whose one keypoint fires on red pixels and not on blue ones."""
+    stem = KeypointStem((3, 32, 32), 1, 8, presence=presence)
+    with torch.no_grad():
+        for m in stem.stem:
+            if isinstance(m, torch.nn.Conv2d):
+                m.weight.zero_(), m.bias.zero_()
+        stem.stem[0].weight[:, 0, 1, 1] = 1.0  # red in
+        stem.stem[0].weight[:, 2, 1, 1] = -1.0  # blue out
+        for conv in (stem.stem[3], stem.stem[6]):
+            conv.weight[:, :, 1, 1] = torch.eye(8)
+        stem.spatial_softmax.nets.weight.fill_(10.0)
+        stem.spatial_softmax.nets.bias.zero_()
+    return stem
+
+
+def test_presence_says_whether_the_feature_fired_wherever_it_is():
+    """The third channel tells a red square from a blue one at the same place (the keypoint is where it is
+    either way, or nowhere), and reads alike for red squares at two places; (x, y) is the presence-free stem's."""
+    img = torch.zeros(3, 3, 32, 32)
+    img[0, 0, 2:6, 2:6] = 1.0  # red, top left
+    img[1, 0, 26:30, 26:30] = 1.0  # red, bottom right
+    img[2, 2, 2:6, 2:6] = 1.0  # blue, top left
+    with torch.no_grad():
+        kp = red_stem(presence=True)(img)
+        xy = red_stem(presence=False)(img)
+    assert kp.shape == (3, 1, 3)
+    torch.testing.assert_close(kp[..., :2], xy)
+    red_a, red_b, blue = kp[:, 0, 2].tolist()
+    assert abs(red_a - red_b) < 0.1 * (red_a - blue), (red_a, red_b, blue)
+
+
+def test_presence_widens_the_tokens_and_the_state_token_and_reloads(tmp_path):
+    policy = kp_policy("both", keypoint_presence=True)
+    v = len(policy.image_keys)
+    assert policy.model.state_in.in_features == policy.state_dim + v * K * 3
+    assert policy.model.keypoints.token_proj.in_features == 3
+    loss, _ = policy.forward(make_batch(policy.config))
+    loss.backward()
+    policy.eval()
+    policy.save_pretrained(tmp_path / "ckpt")
+    reloaded = EvoScenePolicy.from_pretrained(tmp_path / "ckpt")
+    assert reloaded.config.keypoint_presence
+    batch = make_batch(policy.config, with_actions=False)
+    outs = []
+    for p in (policy, reloaded):
+        p.reset()
+        torch.manual_seed(3)
+        outs.append(p.select_action(dict(batch)))
+    torch.testing.assert_close(outs[0], outs[1])
+
+
 @pytest.mark.parametrize("route", ["prefix", "both"])
 def test_keypoint_tokens_are_image_tokens_of_their_view(route):
     policy = kp_policy(route)

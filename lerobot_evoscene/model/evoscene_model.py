@@ -35,7 +35,7 @@ class PrefixOutput:
     kv: list[tuple[torch.Tensor, torch.Tensor]]  # per VLM layer, (B, kv_heads, Lp, head_dim)
     valid: torch.Tensor  # (B, Lp) bool
     hidden: torch.Tensor  # (B, Lp, D) final VLM hidden states
-    keypoints: torch.Tensor | None = None  # (B, V, K, 2) from-scratch visual keypoints, when configured
+    keypoints: torch.Tensor | None = None  # (B, V, K, F) from-scratch visual keypoints, when configured
 
     @property
     def s_p(self) -> torch.Tensor:
@@ -72,7 +72,7 @@ class EvoSceneModel(nn.Module):
                              if cfg.scene_prefix else None)
         # Built only when configured, so checkpoints without it keep their exact state-dict keys.
         self.keypoints = (VisualKeypoints(num_views, image_shape, cfg.keypoints_per_view, cfg.keypoint_channels,
-                                          cfg.keypoint_route, d, self.backbone.embedding_std)
+                                          cfg.keypoint_route, d, self.backbone.embedding_std, cfg.keypoint_presence)
                           if cfg.keypoints_per_view else None)
 
         depth = cfg.expert_depth or dims.num_layers

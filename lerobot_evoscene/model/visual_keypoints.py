@@ -11,9 +11,16 @@ The keypoints reach the policy by up to two routes (`keypoint_route`):
   image-token mask rule (only that view's obs slots read them; g_depth masks them with the view);
 - "state": every view's coordinates join the robot state in the expert's state token r_t, a direct path
   from "where the object is" to the actions.
+
+A keypoint's (x, y) says where its feature is, not whether it is there: a feature that fires on a red lamp
+and not on a blue one moves the expected point only as far as the background allows. With `presence`, each
+keypoint also carries how strongly its feature fired anywhere (a soft maximum of its logit map), so "what
+is in view" (a lamp's colour, a cube appearing) reaches the policy as directly as "where".
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 import torch.nn.functional as F
@@ -27,10 +34,14 @@ KEYPOINT_LOGIT_GAIN = 4.0
 
 
 class KeypointStem(nn.Module):
-    """(B, 3, H, W) views in [0, 1] -> (B, K, 2) keypoints in [-1, 1] per view (one shared stem)."""
+    """(B, 3, H, W) views in [0, 1] -> (B, K, F) keypoints per view (one shared stem): F = 2, (x, y) in
+    [-1, 1], or F = 3 with `presence`, (x, y, soft maximum of the keypoint's logits)."""
 
-    def __init__(self, image_shape: tuple[int, int, int], num_keypoints: int, channels: int):
+    def __init__(self, image_shape: tuple[int, int, int], num_keypoints: int, channels: int,
+                 presence: bool = False):
         super().__init__()
+        self.presence = presence
+        self.features = 3 if presence else 2
         _, h, w = image_shape
         groups = max(1, channels // 8)
         # Stride 2 once: a 5 px object in a 96 px view still covers a few cells of the 48x48 map.
@@ -52,19 +63,27 @@ class KeypointStem(nn.Module):
         ys = torch.linspace(-1.0, 1.0, h, device=image.device, dtype=image.dtype)
         xs = torch.linspace(-1.0, 1.0, w, device=image.device, dtype=image.dtype)
         coords = torch.stack(torch.meshgrid(xs, ys, indexing="xy"))[None].expand(b, -1, -1, -1)
-        return self.spatial_softmax(self.stem(torch.cat([image * 2.0 - 1.0, coords], dim=1)))
+        fmap = self.stem(torch.cat([image * 2.0 - 1.0, coords], dim=1))
+        xy = self.spatial_softmax(fmap)
+        if not self.presence:
+            return xy
+        # logsumexp - log(HW): the logits' mean for a flat map, their maximum for a peaked one. The 1x1
+        # projection runs a second time (SpatialSoftmax keeps its logits to itself); it is a small part of the stem.
+        logits = self.spatial_softmax.nets(fmap).flatten(2)
+        peak = torch.logsumexp(logits, dim=-1) - math.log(logits.shape[-1])
+        return torch.cat([xy, peak[..., None]], dim=-1)
 
 
 class VisualKeypoints(nn.Module):
     """Keypoints of every view, as prefix tokens and/or as extra state-token inputs."""
 
     def __init__(self, num_views: int, image_shape: tuple[int, int, int], num_keypoints: int, channels: int,
-                 route: str, width: int, embedding_std: float):
+                 route: str, width: int, embedding_std: float, presence: bool = False):
         super().__init__()
         self.num_views, self.num_keypoints, self.route = num_views, num_keypoints, route
-        self.stem = KeypointStem(image_shape, num_keypoints, channels)
+        self.stem = KeypointStem(image_shape, num_keypoints, channels, presence)
         if self.to_prefix:
-            self.token_proj = nn.Linear(2, width)
+            self.token_proj = nn.Linear(self.stem.features, width)
             # Which view and keypoint a token is: the coordinate alone says nothing about identity.
             self.token_embed = nn.Parameter(torch.randn(num_views, num_keypoints, width) * embedding_std)
 
@@ -82,15 +101,15 @@ class VisualKeypoints(nn.Module):
 
     @property
     def state_features(self) -> int:
-        return self.num_views * self.num_keypoints * 2 if self.to_state else 0
+        return self.num_views * self.num_keypoints * self.stem.features if self.to_state else 0
 
     def forward(self, images: list[torch.Tensor]) -> torch.Tensor:
-        """Per-view (B, 3, H, W) -> (B, V, K, 2) keypoints."""
+        """Per-view (B, 3, H, W) -> (B, V, K, F) keypoints."""
         b = images[0].shape[0]
         kp = self.stem(torch.cat(images, dim=0).float())  # view-major, one stem pass for all views
-        return kp.view(len(images), b, self.num_keypoints, 2).transpose(0, 1)
+        return kp.view(len(images), b, self.num_keypoints, self.stem.features).transpose(0, 1)
 
     def tokens(self, keypoints: torch.Tensor) -> list[torch.Tensor]:
-        """(B, V, K, 2) -> per-view (B, K, D) prefix tokens."""
+        """(B, V, K, F) -> per-view (B, K, D) prefix tokens."""
         tok = self.token_proj(keypoints) + self.token_embed
         return list(tok.unbind(1))
