@@ -42,6 +42,17 @@ class Mode:
     train_args: tuple[str, ...]
     cue_visible: bool = False
     note: str = ""
+    spans_task: bool = False  # BPTT unrolls the task's longest cue-to-decision run of calls (decision_span)
+
+
+def decision_span(task: str) -> int:
+    """Control calls from the last one that sees the cue to the decision, in the task's longest timeline: that
+    call, one per delay period, and the decision call. A BPTT unroll shorter than this never has a decision's
+    action loss reach a prefix that saw the cue (remember_side Rand: 6 calls; bptt_chunks is 3 by default)."""
+    from lerobot_evoscene.envs.tasks import make_task
+
+    delay = make_task(task).delay_periods
+    return max(delay.randomized + (delay.clean,)) + 2
 
 
 MODES: dict[str, Mode] = {
@@ -50,6 +61,8 @@ MODES: dict[str, Mode] = {
     "stored": Mode(("--policy.train_prior_mode=stored",), note="the previous pass's hand-on, no gradient"),
     "bptt": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_chunks=3", "--policy.bptt_write_back=one_step"),
                  note="3 calls unrolled, gradient through a one-step write-back"),
+    "bptt_span": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_write_back=one_step"), spans_task=True,
+                      note="the task's cue-to-decision span of calls unrolled (decision_span), one-step write-back"),
     "bptt_euler": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_chunks=3",
                         "--policy.bptt_write_back=euler"),
                        note="3 calls unrolled, gradient through all Euler steps of the write-back"),
@@ -92,7 +105,7 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
     from lerobot_evoscene.tools.demo import run_side_by_side
 
     mode = MODES[mode_name]
-    train_args = mode.train_args
+    train_args = mode.train_args + ((f"--policy.bptt_chunks={decision_span(task)}",) if mode.spans_task else ())
     cell_name = mode_name
     if init_from:
         # A curriculum: this mode's training starts from another mode's trained weights (same task and seed),

@@ -22,6 +22,24 @@ def test_modes_differ_only_in_the_training_prior_and_the_ceiling_keeps_the_cue()
     assert "--policy.prior_source=donor" in memory.EVALS["donor_prior"][1]
 
 
+def test_the_spanning_unroll_reaches_from_the_last_cue_call_to_the_latest_decision():
+    """remember_side Rand: calls every 4 steps; the cue is last seen by the call at cue_steps - 4 and the decision
+    call is at cue_steps + delay_steps, so the longest delay (4 periods) needs 6 calls in one unroll."""
+    from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
+
+    span = memory.decision_span("remember_side")
+    assert span == 6
+    env = EvoSceneFetchEnv("remember_side", resolution=16, randomized=True)
+    longest = 0
+    for seed in range(60):
+        env.reset(seed=seed)
+        t = env.task_obj
+        p = t.period
+        longest = max(longest, (t.decision_step - (t.cue_steps - p)) // p + 1)
+    env.close()
+    assert longest == span
+
+
 def _cell(out: Path, mode: str, recurrent: list[bool], cold: list[bool]):
     folder = out / "remember_side" / mode / "seed0"
     folder.mkdir(parents=True)
