@@ -204,3 +204,21 @@ def test_the_answer_is_the_candidate_the_expert_reaches(task):
     # The answer follows the episode's cue (occluded_reach has one candidate, the marker).
     assert len(answers) == 1 if task == "occluded_reach" else len(answers) >= 2
     env.close()
+
+
+@pytest.mark.parametrize("task", MEMORY_TASKS)
+def test_reaching_the_answer_before_the_decision_ends_the_episode_as_failure(task):
+    """Setting off while the cue is in view needs no memory: an early touch of the right candidate fails."""
+    env = EvoSceneFetchEnv(task, resolution=16, randomized=True)
+    seed = 0
+    while env.reset(seed=seed) and env.task_obj.decision_step < 24:  # a timeline long enough to arrive early
+        seed += 1
+    t = env.task_obj
+    for _ in range(env._max_episode_steps):
+        move = toward(env.scene.grip_pos(), t.target(), gain=3.0, max_speed=0.5)
+        obs, reward, terminated, truncated, info = env.step(action(move, 0.0))
+        if terminated or truncated:
+            break
+    assert terminated and not info["is_success"] and reward == 0.0
+    assert info["steps"] <= t.decision_step and t.near(env.scene, t.target())
+    env.close()

@@ -269,7 +269,10 @@ class MemoryTask(Task):
     then the task's events hide it. During ``delay_steps`` the expert sends no-op actions, so the arm holds
     the pose every episode starts from and proprioception carries nothing; the decision step comes at least
     two chunk calls after the cue is gone. Then the arm reaches ``target()``; success is geometric and
-    touching a wrong candidate ends the episode, so guessing is capped at chance.
+    touching a wrong candidate ends the episode, so guessing is capped at chance. A touch before the decision
+    step (the candidates unseen) ends it as a failure too: a policy that reads the cue and sets off while it is
+    in view would otherwise succeed with no memory (a checkpoint going left on every episode, views dropped,
+    succeeded on every red cue: benchmarks/results/memory/README.md). Subclasses say what is touched (`touch`).
     """
 
     block_gripper = True  # fingers held closed: the gripper action is a no-op too
@@ -295,6 +298,20 @@ class MemoryTask(Task):
         self.cue_steps = self.period * self.cue_periods.pick(rng, randomized)
         self.delay_steps = self.period * self.delay_periods.pick(rng, randomized)
         self.decision_step = self.cue_steps + self.delay_steps
+        self.steps_taken = 0
+
+    def on_step(self, scene, step: int) -> None:
+        self.steps_taken = step
+
+    def touch(self, scene) -> tuple[bool, bool]:
+        """(on the answer, on any candidate) for the gripper now."""
+        raise NotImplementedError
+
+    def evaluate(self, scene):
+        on_answer, on_any = self.touch(scene)
+        if self.steps_taken <= self.decision_step:  # the candidates appear in the observation of this step
+            return False, on_any
+        return on_answer, on_any
 
     def target(self) -> np.ndarray:
         raise NotImplementedError
@@ -374,7 +391,7 @@ class RememberSideTask(MemoryTask):
     def answer(self):
         return self.side_of[self.cue]
 
-    def evaluate(self, scene):
+    def touch(self, scene):
         on = {side: self.near(scene, self.pad_target(side)) for side in self.pad_xy}
         return on[self.side_of[self.cue]], any(on.values())
 
@@ -417,7 +434,7 @@ class OccludedReachTask(MemoryTask):
     def target(self):
         return np.array([*self.goal_xy, self.touch_height])
 
-    def evaluate(self, scene):
+    def touch(self, scene):
         grip = scene.grip_pos()
         ok = self.near(scene, self.target())
         on_cover = bool(np.all(np.abs(grip[:2] - self.cover_xy) < OCCLUDER_HALF[0]) and grip[2] < self.touch_height)
@@ -480,7 +497,7 @@ class RememberColorTask(MemoryTask):
     def answer(self):
         return self.cue
 
-    def evaluate(self, scene):
+    def touch(self, scene):
         on = {c: self.near(scene, self.cube_target(c)) for c in self.colors}
         return on[self.cue], any(on.values())
 
