@@ -45,13 +45,13 @@ def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episo
     """Cold, carried and action gaps at every chunk that starts from a carried prior, over in-process episodes."""
     import gymnasium as gym
     import torch
-    from lerobot.envs.utils import preprocess_observation
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
     from lerobot_evoscene.envs.registration import GYM_IDS
     from lerobot_evoscene.model.scene_prefix import standardize
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+    from lerobot_evoscene.tools.diagnostics import policy_batch
 
     cfg = EvoSceneConfig.from_pretrained(checkpoint)
     cfg.n_action_steps = interval
@@ -64,10 +64,7 @@ def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episo
         obs, _ = env.reset(seed=seed + ep)
         policy.reset()
         for _ in range(env.unwrapped._max_episode_steps):
-            batch = preprocess_observation({"pixels": {k: v[None] for k, v in obs["pixels"].items()},
-                                            "agent_pos": obs["agent_pos"][None]})
-            batch["task"] = [env.unwrapped.task_description]
-            batch = pre(batch)
+            batch = policy_batch(pre, env, obs)
             planning = not policy._queue
             carried = policy.scene_prior  # the prior this call starts from, if it plans
             with torch.no_grad():

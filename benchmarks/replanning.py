@@ -37,13 +37,12 @@ def calibrate(checkpoint: Path, task: str, randomized: bool, msaa: int, conds: d
               seed: int) -> dict[str, list[float]]:
     """Prior mismatch at every check, per condition (the check on, a threshold it never reaches)."""
     import gymnasium as gym
-    import torch
-    from lerobot.envs.utils import preprocess_observation
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
     from lerobot_evoscene.envs.registration import GYM_IDS
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+    from lerobot_evoscene.tools.diagnostics import policy_step_action
 
     cfg = EvoSceneConfig.from_pretrained(checkpoint)
     cfg.replan_mismatch = float("inf")
@@ -58,11 +57,7 @@ def calibrate(checkpoint: Path, task: str, randomized: bool, msaa: int, conds: d
             policy.reset()
             for _ in range(env.unwrapped._max_episode_steps):
                 checks = policy._replanner.checks
-                batch = preprocess_observation({"pixels": {k: v[None] for k, v in obs["pixels"].items()},
-                                                "agent_pos": obs["agent_pos"][None]})
-                batch["task"] = [env.unwrapped.task_description]
-                with torch.no_grad():
-                    action = post(policy.select_action(pre(batch)))[0].numpy()
+                action = policy_step_action(policy, pre, post, env, obs)
                 if policy._replanner.checks > checks:
                     values.append(float(policy._replanner.last_mismatch.max()))
                 obs, _, terminated, truncated, _ = env.step(action)

@@ -27,12 +27,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 def main() -> None:
     import gymnasium as gym
-    from lerobot.envs.utils import preprocess_observation
     from lerobot.policies.factory import make_pre_post_processors
     from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
     from lerobot_evoscene.envs.registration import GYM_IDS
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+    from lerobot_evoscene.tools.diagnostics import policy_batch
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", type=Path, required=True)
@@ -67,10 +67,7 @@ def main() -> None:
     state.commit = recording
 
     def batch_of(obs):
-        b = preprocess_observation({"pixels": {k: v[None] for k, v in obs["pixels"].items()},
-                                    "agent_pos": obs["agent_pos"][None]})
-        b["task"] = [env.unwrapped.task_description]
-        return pre(b)
+        return policy_batch(pre, env, obs)
 
     delays = (1, 2, 3)
     rows = {d: {"act_guided": [], "act_free": [], "scene_rel": []} for d in delays}

@@ -28,16 +28,20 @@ def _pyplot():
     return plt
 
 
-def policy_step_action(policy, pre, post, env, obs) -> np.ndarray:
-    """The action `policy` takes on one raw env observation, through its pre- and post-processors, as
-    lerobot-eval feeds it."""
+def policy_batch(pre, env, obs) -> dict:
+    """One raw env observation as the policy's batch of one, through its preprocessor, as lerobot-eval feeds it."""
     from lerobot.envs.utils import preprocess_observation
 
     batch = preprocess_observation({"pixels": {k: v[None] for k, v in obs["pixels"].items()},
                                     "agent_pos": obs["agent_pos"][None]})
     batch["task"] = [env.unwrapped.task_description]
+    return pre(batch)
+
+
+def policy_step_action(policy, pre, post, env, obs) -> np.ndarray:
+    """The action `policy` takes on one raw env observation, through its pre- and post-processors."""
     with torch.inference_mode():
-        return post(policy.select_action(pre(batch)))[0].numpy()
+        return post(policy.select_action(policy_batch(pre, env, obs)))[0].numpy()
 
 
 def rollout_trajectory(policy_dir: Path, task: str, resolution: int, seed: int, randomized: bool = False,
