@@ -60,9 +60,9 @@ def main() -> None:
     state = policy._scene_state
     commit = state.commit
 
-    def recording(ticket, scene, actions):
+    def recording(ticket, scene, actions, rescene=None):
         scenes.append(scene)
-        return commit(ticket, scene, actions)
+        return commit(ticket, scene, actions, rescene)
 
     state.commit = recording
 
