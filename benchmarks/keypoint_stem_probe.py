@@ -24,13 +24,15 @@ import torch
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+TASK_OF = {"marker": "reach", "lamp": "remember_side"}  # --target -> the suite task it renders
+
 
 def render(target: str, scenes: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
     import gymnasium as gym
 
     from lerobot_evoscene.envs.registration import GYM_IDS
 
-    env = gym.make(GYM_IDS["reach" if target == "marker" else "remember_side"], resolution=96, randomized=True)
+    env = gym.make(GYM_IDS[TASK_OF[target]], resolution=96, randomized=True)
     imgs, goals = [], []
     for s in range(seed, seed + scenes):
         obs, _ = env.reset(seed=s)
@@ -91,7 +93,7 @@ def train(x, y, gain: float, channels: int, lr: float, seed: int, steps: int, pr
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--target", choices=("marker", "lamp"), default="marker")
+    p.add_argument("--target", choices=tuple(TASK_OF), default="marker")
     p.add_argument("--scenes", type=int, default=400)
     p.add_argument("--steps", type=int, default=600)
     p.add_argument("--gains", default="1,4")
@@ -105,8 +107,7 @@ def main() -> None:
     t0 = time.time()
     x, y = render(a.target, a.scenes, 20_000)
     what = "the marker (x, y)" if a.target == "marker" else "the lamp colour (red +1, blue -1)"
-    task = "reach" if a.target == "marker" else "remember_side"
-    print(f"rendered {a.scenes} {task} Rand scenes in {time.time() - t0:.0f} s; held-out MSE of {what} "
+    print(f"rendered {a.scenes} {TASK_OF[a.target]} Rand scenes in {time.time() - t0:.0f} s; held-out MSE of {what} "
           "(1.0 = the mean), batch 8")
     for channels in (int(v) for v in a.channels.split(",")):
         for gain in (float(v) for v in a.gains.split(",")):

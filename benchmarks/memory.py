@@ -51,8 +51,7 @@ def decision_span(task: str) -> int:
     action loss reach a prefix that saw the cue (remember_side Rand: 6 calls; bptt_chunks is 3 by default)."""
     from lerobot_evoscene.envs.tasks import make_task
 
-    delay = make_task(task).delay_periods
-    return max(delay.randomized + (delay.clean,)) + 2
+    return make_task(task).delay_periods.longest + 2
 
 
 MODES: dict[str, Mode] = {

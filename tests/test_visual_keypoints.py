@@ -31,41 +31,34 @@ def prefix_of(policy, batch):
     return policy.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior)
 
 
-def test_spatial_softmax_finds_a_bright_square():
-    """With a stem that passes brightness through, the expected (x, y) moves with the square."""
-    stem = KeypointStem((3, 32, 32), 1, 8)
-    img = torch.zeros(2, 3, 32, 32)
-    img[0, :, 2:6, 2:6] = 1.0  # top left
-    img[1, :, 26:30, 26:30] = 1.0  # bottom right
-    with torch.no_grad():
-        for m in stem.stem:
-            if isinstance(m, torch.nn.Conv2d):
-                m.weight.zero_(), m.bias.zero_()
-        first = stem.stem[0]
-        first.weight[:, :3, 1, 1] = 1.0  # every channel = brightness (after GroupNorm and ReLU: bright > dark)
-        for conv in (stem.stem[3], stem.stem[6]):
-            conv.weight[:, :, 1, 1] = torch.eye(8)
-        stem.spatial_softmax.nets.weight.fill_(10.0)
-        stem.spatial_softmax.nets.bias.zero_()
-        kp = stem(img)
-    assert kp.shape == (2, 1, 2)
-    assert (kp[0, 0] < -0.3).all() and (kp[1, 0] > 0.3).all(), kp
-
-
-def red_stem(presence: bool) -> KeypointStem:
-    """A stem whose one keypoint fires on red pixels and not on blue ones."""
+def wired_stem(colour_in: tuple[float, float, float], presence: bool = False) -> KeypointStem:
+    """A 32 px stem with one keypoint whose every channel is `colour_in` . RGB at each pixel (after GroupNorm
+    and ReLU: the pixels that weigh most in stand out)."""
     stem = KeypointStem((3, 32, 32), 1, 8, presence=presence)
     with torch.no_grad():
         for m in stem.stem:
             if isinstance(m, torch.nn.Conv2d):
                 m.weight.zero_(), m.bias.zero_()
-        stem.stem[0].weight[:, 0, 1, 1] = 1.0  # red in
-        stem.stem[0].weight[:, 2, 1, 1] = -1.0  # blue out
+        stem.stem[0].weight[:, :3, 1, 1] = torch.tensor(colour_in)
         for conv in (stem.stem[3], stem.stem[6]):
             conv.weight[:, :, 1, 1] = torch.eye(8)
         stem.spatial_softmax.nets.weight.fill_(10.0)
         stem.spatial_softmax.nets.bias.zero_()
     return stem
+
+
+def test_spatial_softmax_finds_a_bright_square():
+    """With a stem that passes brightness through, the expected (x, y) moves with the square."""
+    img = torch.zeros(2, 3, 32, 32)
+    img[0, :, 2:6, 2:6] = 1.0  # top left
+    img[1, :, 26:30, 26:30] = 1.0  # bottom right
+    with torch.no_grad():
+        kp = wired_stem((1.0, 1.0, 1.0))(img)
+    assert kp.shape == (2, 1, 2)
+    assert (kp[0, 0] < -0.3).all() and (kp[1, 0] > 0.3).all(), kp
+
+
+RED_NOT_BLUE = (1.0, 0.0, -1.0)  # a keypoint that fires on red pixels and not on blue ones
 
 
 def test_presence_says_whether_the_feature_fired_wherever_it_is():
@@ -76,32 +69,12 @@ def test_presence_says_whether_the_feature_fired_wherever_it_is():
     img[1, 0, 26:30, 26:30] = 1.0  # red, bottom right
     img[2, 2, 2:6, 2:6] = 1.0  # blue, top left
     with torch.no_grad():
-        kp = red_stem(presence=True)(img)
-        xy = red_stem(presence=False)(img)
+        kp = wired_stem(RED_NOT_BLUE, presence=True)(img)
+        xy = wired_stem(RED_NOT_BLUE, presence=False)(img)
     assert kp.shape == (3, 1, 3)
     torch.testing.assert_close(kp[..., :2], xy)
     red_a, red_b, blue = kp[:, 0, 2].tolist()
     assert abs(red_a - red_b) < 0.1 * (red_a - blue), (red_a, red_b, blue)
-
-
-def test_presence_widens_the_tokens_and_the_state_token_and_reloads(tmp_path):
-    policy = kp_policy("both", keypoint_presence=True)
-    v = len(policy.image_keys)
-    assert policy.model.state_in.in_features == policy.state_dim + v * K * 3
-    assert policy.model.keypoints.token_proj.in_features == 3
-    loss, _ = policy.forward(make_batch(policy.config))
-    loss.backward()
-    policy.eval()
-    policy.save_pretrained(tmp_path / "ckpt")
-    reloaded = EvoScenePolicy.from_pretrained(tmp_path / "ckpt")
-    assert reloaded.config.keypoint_presence
-    batch = make_batch(policy.config, with_actions=False)
-    outs = []
-    for p in (policy, reloaded):
-        p.reset()
-        torch.manual_seed(3)
-        outs.append(p.select_action(dict(batch)))
-    torch.testing.assert_close(outs[0], outs[1])
 
 
 @pytest.mark.parametrize("route", ["prefix", "both"])
@@ -170,8 +143,12 @@ def test_state_route_feeds_the_expert_state_token():
     assert not torch.allclose(base, moved)
 
 
-def test_keypoint_policy_trains_and_its_checkpoint_reloads_and_acts_identically(tmp_path):
-    policy = kp_policy("both", random_shift_px=2)
+@pytest.mark.parametrize("presence", [False, True])
+def test_keypoint_policy_trains_and_its_checkpoint_reloads_and_acts_identically(tmp_path, presence):
+    policy = kp_policy("both", random_shift_px=2, keypoint_presence=presence)
+    features = 3 if presence else 2  # (x, y), and with presence how strongly the feature fired
+    assert policy.model.state_in.in_features == policy.state_dim + len(policy.image_keys) * K * features
+    assert policy.model.keypoints.token_proj.in_features == features
     loss, _ = policy.forward(make_batch(policy.config))
     loss.backward()
     stem_grad = policy.model.keypoints.stem.stem[0].weight.grad
@@ -179,7 +156,8 @@ def test_keypoint_policy_trains_and_its_checkpoint_reloads_and_acts_identically(
     policy.eval()
     policy.save_pretrained(tmp_path / "ckpt")
     saved = json.loads((tmp_path / "ckpt" / "config.json").read_text())
-    assert (saved["keypoints_per_view"], saved["keypoint_route"], saved["random_shift_px"]) == (K, "both", 2)
+    assert (saved["keypoints_per_view"], saved["keypoint_route"], saved["random_shift_px"],
+            saved["keypoint_presence"]) == (K, "both", 2, presence)
     reloaded = EvoScenePolicy.from_pretrained(tmp_path / "ckpt")
     batch = make_batch(policy.config, with_actions=False)
     outs = []

@@ -261,6 +261,14 @@ class Periods:
     def pick(self, rng: np.random.Generator, randomized: bool) -> int:
         return int(rng.choice(self.randomized)) if randomized else self.clean
 
+    @property
+    def shortest(self) -> int:
+        return min(self.randomized + (self.clean,))
+
+    @property
+    def longest(self) -> int:
+        return max(self.randomized + (self.clean,))
+
 
 class MemoryTask(Task):
     """Cue, delay, decision (MIKASA-Robo's protocol, ``research/memory_and_vision.md`` A).
@@ -286,12 +294,10 @@ class MemoryTask(Task):
         period = REOBSERVE_STEPS if reobserve_steps is None else reobserve_steps
         if isinstance(period, bool) or not isinstance(period, int | np.integer) or period <= 0:
             raise ValueError(f"reobserve_steps must be a positive int (steps per chunk call), got {period!r}.")
-        if min(self.delay_periods.randomized + (self.delay_periods.clean,)) < 2:
+        if self.delay_periods.shortest < 2:
             raise ValueError(f"{self.name}: the delay must last at least two re-observation periods.")
         self.period = int(period)
-        longest = max(self.cue_periods.randomized + (self.cue_periods.clean,)) + max(
-            self.delay_periods.randomized + (self.delay_periods.clean,)
-        )
+        longest = self.cue_periods.longest + self.delay_periods.longest
         self.max_episode_steps = self.period * longest + self.reach_budget
 
     def draw_timeline(self, rng: np.random.Generator, randomized: bool) -> None:
