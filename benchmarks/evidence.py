@@ -3,6 +3,8 @@
     python benchmarks/evidence.py --out runs/evidence --tasks reach_rand,push_clean,remember_side \
         --rows lingbot_vla,baseline,rep_pred,geo,prior,act,diffusion --seeds 0,1 \
         --episodes 400 --steps 3000 --eval-episodes 50
+    python benchmarks/evidence.py --out runs/evidence --tasks reach_rand --rows baseline,prior \
+        --seeds 0 --evals camera_dropout,donor    # more evaluations of cells already trained
     python benchmarks/evidence.py --out runs/evidence --report        # tables from the cells written so far
 
 Every cell trains with LeRobot's own `lerobot-train` on the same recording of its task (recorded once per
@@ -11,6 +13,10 @@ evaluation seeds: as trained and with every view dropped (`--env.view_dropout=1.
 `<out>/<task>/<row>/seed<k>/cell.json`; a cell whose JSON exists is skipped and a trained checkpoint is not
 trained again, so a stopped run resumes cell by cell. `--report` writes `<out>/report.json` with Wilson
 intervals, the chance level and paired differences against the baseline row on the same episodes.
+
+`--evals` adds evaluation sets to every cell (`eval_sets`), run on the checkpoints already trained:
+`camera_dropout` (each view blanked per env step at 25 and 50%; every view blanked after the first
+re-observation) and `donor` (the paper's own-versus-donor prior test, on rows that carry the prior).
 
 Rows (ROWS below): the paper's ladder from the ablation presets, `prior` (the `geo` checkpoint evaluated with the
 recurrent prior on, never trained again), and LeRobot's ACT and Diffusion Policy from scratch (no download:
@@ -27,7 +33,7 @@ import statistics
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,6 +56,7 @@ class Row:
     train_args: tuple[str, ...] = ()
     eval_of: str | None = None  # evaluate this row's checkpoint instead of training
     eval_args: tuple[str, ...] = ()
+    carries_prior: bool = False  # evaluated with the recurrent prior on, so the donor test applies
     note: str = ""
 
 
@@ -58,9 +65,9 @@ ROWS: dict[str, Row] = {
     "baseline": Row(preset="ablation_baseline.json", note="scene prefix, no training-only heads, prior off"),
     "rep_pred": Row(preset="ablation_rep_pred.json", note="+ L_rep and L_pred"),
     "geo": Row(preset="ablation_rep_pred_geo.json", note="+ L_geo (rep, pred, geo)"),
-    "prior": Row(eval_of="geo", eval_args=("--policy.prior_mode=recurrent",),
+    "prior": Row(eval_of="geo", eval_args=("--policy.prior_mode=recurrent",), carries_prior=True,
                  note="the geo checkpoint with the recurrent prior on at inference"),
-    "full": Row(preset="ablation_full.json", train_args=("--policy.train_prior_mode=warm",),
+    "full": Row(preset="ablation_full.json", train_args=("--policy.train_prior_mode=warm",), carries_prior=True,
                 note="rep, pred, geo, recurrent prior, carried (warm) training prior"),
     "act": Row(policy_type="act", train_args=(
         "--policy.pretrained_backbone_weights=null", f"--policy.chunk_size={CHUNK}",
@@ -91,6 +98,44 @@ TASKS: dict[str, Cell] = {
 }
 
 
+@dataclass(frozen=True)
+class Condition:
+    """One evaluation of a cell's checkpoint: the per-view, per-step dropout and extra env / policy flags."""
+
+    dropout: float = 0.0
+    env_args: tuple[str, ...] = ()
+    policy_args: tuple[str, ...] = ()
+
+
+def eval_sets(donor_view: str) -> dict[str, dict[str, Condition]]:
+    """Every cell runs "base"; `--evals` adds the others (the donor test only on rows that carry the prior)."""
+    donor, replaced = "--policy.prior_source=donor", f"--policy.donor_view={donor_view}"
+    blanked = f"--env.events=drop_view:{donor_view}@0"
+    return {
+        "base": {"trained": Condition(), "blind": Condition(1.0)},
+        # Each view blanked per env step; and every view blanked once the policy has re-observed once (it saw
+        # the frames of steps 0 and EXECUTED), so from then on only what it carries can guide it.
+        "camera_dropout": {"dropout25": Condition(0.25), "dropout50": Condition(0.5),
+                           "blind_after_first": Condition(env_args=(f"--env.events=drop_views@{EXECUTED + 1}",))},
+        # The paper's App. G: own against another episode's prior at the same step, with all views (own =
+        # "trained"), with one view replaced by another episode's frame, and with that view blanked.
+        "donor": {"donor": Condition(policy_args=(donor,)),
+                  "own_view_replaced": Condition(policy_args=(replaced,)),
+                  "donor_view_replaced": Condition(policy_args=(donor, replaced)),
+                  "own_view_blanked": Condition(env_args=(blanked,)),
+                  "donor_view_blanked": Condition(env_args=(blanked,), policy_args=(donor,))},
+    }
+
+
+EVAL_SETS = tuple(eval_sets("head"))
+CAMERA_DROPOUT = tuple(eval_sets("head")["camera_dropout"])
+CONDITION_TITLES = {"trained": "0%", "dropout25": "25% per view and step", "dropout50": "50% per view and step",
+                    "blind_after_first": "every view after the first re-observation", "blind": "every view"}
+DONOR_PAIRS = {"all views": ("trained", "donor"), "view replaced": ("own_view_replaced", "donor_view_replaced"),
+               "view blanked": ("own_view_blanked", "donor_view_blanked")}
+SIDE_BY_SIDE = 4  # lerobot-evals at once: each renders on one thread; more only queue for the two cores
+
+
 @dataclass
 class Settings:
     out: Path
@@ -100,6 +145,12 @@ class Settings:
     eval_episodes: int = 50
     eval_seed: int = 5000
     extra_train_args: list[str] = field(default_factory=list)
+    evals: tuple[str, ...] = ("base",)
+    donor_view: str = "head"
+
+    def conditions(self, row: Row) -> dict[str, Condition]:
+        sets = eval_sets(self.donor_view)
+        return {k: c for name in self.evals if name != "donor" or row.carries_prior for k, c in sets[name].items()}
 
 
 def run(cmd: list, log: Path) -> float:
@@ -212,9 +263,12 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
     cell, row = TASKS[name], ROWS[row_name]
     folder = s.out / name / row_name / f"seed{seed}"
     result_file = folder / "cell.json"
+    runs = s.conditions(row)
     if result_file.is_file():
-        print(f"[{name} / {row_name} / seed {seed}] done before, kept", flush=True)
-        return json.loads(result_file.read_text())
+        done = json.loads(result_file.read_text())
+        if set(runs) <= set(done["eval"]):
+            print(f"[{name} / {row_name} / seed {seed}] done before, kept", flush=True)
+            return done
     print(f"[{name} / {row_name} / seed {seed}]", flush=True)
     folder.mkdir(parents=True, exist_ok=True)
     data = record(s, name)
@@ -225,16 +279,20 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
         raise SystemExit(f"row {row_name!r} evaluates the {row.eval_of!r} checkpoint: run that row first "
                          f"(put it before {row_name!r} in --rows).")
     train = train_once(s, ROWS[trained_by], data, name, seed, train_dir)
-    runs = {"trained": 0.0, "blind": 1.0}
-    todo = {k: (eval_command(s, cell, ckpt, folder / f"eval_{k}", d, row.eval_args), folder / f"eval_{k}.log")
-            for k, d in runs.items() if not (folder / f"eval_{k}" / "eval_info.json").is_file()}
-    if todo:
-        run_side_by_side(todo, env=ENV)
-    evals = {k: read_successes(folder / f"eval_{k}") for k in runs}
+    todo = {k: (eval_command(s, cell, ckpt, folder / f"eval_{k}", c.dropout, (*row.eval_args, *c.policy_args,
+                                                                             *c.env_args)), folder / f"eval_{k}.log")
+            for k, c in runs.items() if not (folder / f"eval_{k}" / "eval_info.json").is_file()}
+    batches = list(todo.items())
+    for i in range(0, len(batches), SIDE_BY_SIDE):
+        run_side_by_side(dict(batches[i:i + SIDE_BY_SIDE]), env=ENV)
+    # Every evaluation this cell has had, including those of eval sets asked for by an earlier run.
+    known = {k: c for conds in eval_sets(s.donor_view).values() for k, c in conds.items()}
+    evals = {k: read_successes(folder / f"eval_{k}") for k in known if (folder / f"eval_{k}" / "eval_info.json").is_file()}
     result = {"task": name, "suite_task": cell.task, "randomized": cell.randomized, "row": row_name,
               "row_note": row.note, "seed": seed, "steps": s.steps, "batch_size": s.batch_size,
               "episodes_recorded": s.episodes, "eval_seed": s.eval_seed, "chance": make_task(cell.task).chance,
-              "trained_by": trained_by, "eval_args": list(row.eval_args), "train": train, "eval": evals}
+              "trained_by": trained_by, "eval_args": list(row.eval_args), "donor_view": s.donor_view,
+              "conditions": {k: asdict(known[k]) for k in evals}, "train": train, "eval": evals}
     result_file.write_text(json.dumps(result, indent=2) + "\n")
     print(f"  trained {evals['trained']['pc_success']:.0f}%  every view dropped {evals['blind']['pc_success']:.0f}%"
           f"  ({evals['trained']['n']} episodes; training {train['train_wall_s'] / 60:.1f} min)", flush=True)
@@ -285,6 +343,19 @@ def report(out: Path, baseline: str = "baseline") -> dict:
                      and b["eval_seed"] == c["eval_seed"]), None)
         if base is not None and c["row"] != baseline and base["eval"]["trained"]["n"] == t["n"]:
             entry["vs_baseline"] = paired_difference(t["successes"], base["eval"]["trained"]["successes"])
+        dropout = {k: success_rate(c["eval"][k]["successes"]) for k in ("trained", *CAMERA_DROPOUT, "blind")
+                   if k in c["eval"]}
+        if len(dropout) > 2:
+            for k, r in dropout.items():
+                if base is not None and c["row"] != baseline and k in base["eval"]:
+                    r["vs_baseline"] = paired_difference(c["eval"][k]["successes"], base["eval"][k]["successes"])
+            entry["camera_dropout"] = dropout
+        donor = {name: {"own": success_rate(c["eval"][own]["successes"]),
+                        "donor": success_rate(c["eval"][other]["successes"]),
+                        "own_vs_donor": paired_difference(c["eval"][own]["successes"], c["eval"][other]["successes"])}
+                 for name, (own, other) in DONOR_PAIRS.items() if own in c["eval"] and other in c["eval"]}
+        if donor:
+            entry["donor"] = {"view": c.get("donor_view"), **donor}
         rows.append(entry)
     result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows
                                                           if not ROWS[r["row"]].eval_of), 1)}
@@ -300,7 +371,38 @@ def report(out: Path, baseline: str = "baseline") -> dict:
               f"{r['wilson_95_pc'][1]:.0f}) | {r['blind_pc']:.0f}% | {r['chance_pc']:.0f}% | {vs_s} | "
               f"{r['train_min']:.1f} min | {step} |")
     print(f"total training: {result['total_train_min']:.1f} min")
+    _print_dropout_and_donor(rows)
     return result
+
+
+def _rate(r: dict) -> str:
+    return f"{r['pc']:.0f}% ({r['wilson_95_pc'][0]:.0f}-{r['wilson_95_pc'][1]:.0f})"
+
+
+def _paired(d: dict) -> str:
+    return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, p={d['sign_test_p']:.2f})"
+
+
+def _print_dropout_and_donor(rows: list[dict]) -> None:
+    dropped = [r for r in rows if "camera_dropout" in r]
+    if dropped:
+        names = ("trained", *CAMERA_DROPOUT, "blind")
+        print("\ncamera dropout | task | row | seed | " + " | ".join(CONDITION_TITLES[k] for k in names) + " |")
+        print("|---|---|---|" + "---|" * len(names))
+        for r in dropped:
+            cells = [_rate(r["camera_dropout"][k]) if k in r["camera_dropout"] else "-" for k in names]
+            print(f"| {r['task']} | {r['row']} | {r['seed']} | " + " | ".join(cells) + " |")
+    donors = [r for r in rows if "donor" in r]
+    if donors:
+        print("\ndonor test | task | row | seed | views | own prior | donor prior | own - donor (won/lost, p) |")
+        print("|---|---|---|---|---|---|---|")
+        for r in donors:
+            for name in DONOR_PAIRS:
+                if name in r["donor"]:
+                    d = r["donor"][name]
+                    views = name.replace("view", f"{r['donor']['view']} view")
+                    print(f"| {r['task']} | {r['row']} | {r['seed']} | {views} | {_rate(d['own'])} | "
+                          f"{_rate(d['donor'])} | {_paired(d['own_vs_donor'])} |")
 
 
 def parse_list(text: str, known: dict, what: str) -> list[str]:
@@ -328,6 +430,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rows", default="baseline,geo,prior,act,diffusion", help=f"comma-separated, from {list(ROWS)}")
     p.add_argument("--seeds", default="0,1")
     p.add_argument("--episodes", type=int, default=400, help="recorded demonstrations per task")
+    p.add_argument("--evals", default="base", help=f"comma-separated evaluation sets, from {list(EVAL_SETS)}; "
+                   "\"base\" (as trained, every view dropped) always runs")
+    p.add_argument("--donor-view", default="head", help="the camera the donor test replaces or blanks")
     add_budget_args(p, steps=3000)
     a = p.parse_args(argv)
     out = a.out.resolve()
@@ -336,7 +441,13 @@ def main(argv: list[str] | None = None) -> None:
         return
     tasks, rows = parse_list(a.tasks, TASKS, "tasks"), parse_list(a.rows, ROWS, "rows")
     seeds = [int(x) for x in a.seeds.split(",")]
-    s = Settings(out, a.episodes, a.steps, a.batch_size, a.eval_episodes, a.eval_seed, a.train_arg)
+    from lerobot_evoscene.data.keys import VIEWS
+
+    if a.donor_view not in VIEWS:
+        raise SystemExit(f"--donor-view={a.donor_view!r} is no camera of the suite; choose from {list(VIEWS)}")
+    evals = tuple(dict.fromkeys(["base", *parse_list(a.evals, dict.fromkeys(EVAL_SETS), "eval sets")]))
+    s = Settings(out, a.episodes, a.steps, a.batch_size, a.eval_episodes, a.eval_seed, a.train_arg, evals,
+                 a.donor_view)
     out.mkdir(parents=True, exist_ok=True)
     for name in tasks:
         for seed in seeds:

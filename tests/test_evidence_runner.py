@@ -30,15 +30,53 @@ def test_rows_name_real_presets_and_the_prior_row_reuses_a_trained_one():
     assert "--policy.pretrained_backbone_weights=null" in evidence.ROWS["diffusion"].train_args
 
 
-def _cell(out: Path, row: str, successes: list[bool], seed: int = 0):
+def _run(successes: list[bool]) -> dict:
+    return {"successes": successes, "n": len(successes), "pc_success": 100 * sum(successes) / len(successes)}
+
+
+def _cell(out: Path, row: str, successes: list[bool], seed: int = 0, more: dict | None = None):
     folder = out / "reach_rand" / row / f"seed{seed}"
     folder.mkdir(parents=True)
     n = len(successes)
     (folder / "cell.json").write_text(json.dumps({
-        "task": "reach_rand", "row": row, "seed": seed, "eval_seed": 5000, "chance": 0.0,
+        "task": "reach_rand", "row": row, "seed": seed, "eval_seed": 5000, "chance": 0.0, "donor_view": "head",
         "train": {"train_wall_s": 60.0, "updt_s": 0.5, "params": 10},
-        "eval": {"trained": {"successes": successes, "n": n, "pc_success": 100 * sum(successes) / n},
-                 "blind": {"successes": [False] * n, "n": n, "pc_success": 0.0}}}))
+        "eval": {"trained": _run(successes), "blind": _run([False] * n),
+                 **{k: _run(v) for k, v in (more or {}).items()}}}))
+
+
+def test_eval_sets_blank_views_as_named_and_the_donor_test_only_where_a_prior_is_carried():
+    s = evidence.Settings(Path("x"), evals=("base", "camera_dropout", "donor"), donor_view="wrist")
+    assert set(s.conditions(evidence.ROWS["baseline"])) == {"trained", "blind", *evidence.CAMERA_DROPOUT}
+    prior = s.conditions(evidence.ROWS["prior"])
+    assert {"donor", "own_view_replaced", "donor_view_replaced", "own_view_blanked"} <= set(prior)
+    assert prior["dropout25"].dropout == 0.25 and prior["dropout50"].dropout == 0.5 and prior["blind"].dropout == 1
+    # Blind from the step after the first re-observation: the frames of steps 0 and EXECUTED are seen.
+    assert prior["blind_after_first"].env_args == (f"--env.events=drop_views@{evidence.EXECUTED + 1}",)
+    assert prior["donor_view_replaced"].policy_args == ("--policy.prior_source=donor", "--policy.donor_view=wrist")
+    assert prior["own_view_blanked"].env_args == ("--env.events=drop_view:wrist@0",)
+    assert prior["own_view_blanked"].policy_args == () and "--policy.prior_source=donor" not in str(prior["trained"])
+    for own, donor in evidence.DONOR_PAIRS.values():  # each pair differs in the prior's source alone
+        assert prior[own].env_args == prior[donor].env_args and prior[own].dropout == prior[donor].dropout
+        assert set(prior[donor].policy_args) - set(prior[own].policy_args) == {"--policy.prior_source=donor"}
+
+
+def test_report_tables_camera_dropout_against_the_baseline_and_own_against_donor_prior(tmp_path):
+    drop = {"dropout25": [True, True, False, False], "dropout50": [True, False, False, False],
+            "blind_after_first": [False] * 4}
+    _cell(tmp_path, "baseline", [True, True, True, False], more=drop)
+    _cell(tmp_path, "prior", [True, True, True, True], more={
+        **drop, "blind_after_first": [True, True, False, False], "donor": [False, True, True, True],
+        "own_view_replaced": [True, True, True, False], "donor_view_replaced": [False, False, False, True]})
+    by_row = {c["row"]: c for c in evidence.report(tmp_path)["cells"]}
+    d = by_row["prior"]["camera_dropout"]
+    assert d["dropout25"]["pc"] == 50.0 and d["blind_after_first"]["pc"] == 50.0
+    assert d["blind_after_first"]["vs_baseline"] == {"diff_pc": 50.0, "won": 2, "lost": 0, "sign_test_p": 0.5}
+    assert "vs_baseline" not in by_row["baseline"]["camera_dropout"]["dropout25"]
+    donor = by_row["prior"]["donor"]
+    assert donor["all views"]["own_vs_donor"]["won"] == 1 and donor["all views"]["own_vs_donor"]["lost"] == 0
+    assert donor["view replaced"]["own_vs_donor"] == {"diff_pc": 50.0, "won": 3, "lost": 1, "sign_test_p": 0.625}
+    assert "view blanked" not in donor and "donor" not in by_row["baseline"]
 
 
 def test_report_pairs_each_row_with_the_baseline_on_the_same_episodes(tmp_path):
@@ -75,3 +113,11 @@ def test_one_tiny_cell_end_to_end_through_lerobot_train_and_eval(tmp_path):
     mtime = (out / "reach_rand" / "act" / "seed0" / "cell.json").stat().st_mtime
     evidence.main(args)  # resumes: every cell is done, nothing runs again
     assert (out / "reach_rand" / "act" / "seed0" / "cell.json").stat().st_mtime == mtime
+    # A later eval set runs on the trained checkpoint: no training again, the cell gains the evaluations.
+    trained = (out / "reach_rand" / "act" / "seed0" / "train.json").stat().st_mtime
+    evidence.main([*args[:4], "--rows", "act", *args[6:], "--evals", "camera_dropout"])
+    assert (out / "reach_rand" / "act" / "seed0" / "train.json").stat().st_mtime == trained
+    act = json.loads((out / "reach_rand" / "act" / "seed0" / "cell.json").read_text())
+    assert set(act["eval"]) == {"trained", "blind", *evidence.CAMERA_DROPOUT}
+    after_first = (out / "reach_rand" / "act" / "seed0" / "eval_blind_after_first.log").read_text().splitlines()[0]
+    assert f"--env.events=drop_views@{evidence.EXECUTED + 1}" in after_first
