@@ -13,7 +13,9 @@ configuration_evoscene.py). Every checkpoint then runs `lerobot-eval` four times
   - dropped_after_cue:  recurrent, with every view black from the step the cue goes out (`drop_views@cue`);
   - blind:              every view dropped at every step (`--env.view_dropout=1.0`);
   - donor_prior:        recurrent, but each episode's chunks start from another episode's carried prior at the
-                        same step (the paper's donor-prior test, lerobot_evoscene/prior_donor.py).
+                        same step (the paper's donor-prior test, lerobot_evoscene/prior_donor.py);
+  - with `--donor-view V`, own and donor prior again with camera V's frame replaced by another episode's
+    (own_view_replaced, donor_view_replaced) and with V blanked (own_view_blanked, donor_view_blanked).
 
 The `cue_visible` mode is the learned ceiling: its own recording and every evaluation keep the cue in view
 (`show:cue@cue`), so the task needs no memory. A cell (`<out>/<task>/<mode>/seed<k>/cell.json`) that exists is
@@ -79,6 +81,17 @@ EVALS: dict[str, tuple[float, tuple[str, ...]]] = {
 }
 # Paired over the same episodes in the report: (name, against)
 PAIRS = (("recurrent", "cold_prior"), ("recurrent", "donor_prior"))
+# The donor test with one view replaced by another episode's frame, or blanked (`--donor-view`): own against
+# donor prior under each (the conditions are evidence.eval_sets' "donor" set).
+DONOR_VIEW_PAIRS = (("own_view_replaced", "donor_view_replaced"), ("own_view_blanked", "donor_view_blanked"))
+
+
+def evals_for(donor_view: str | None) -> dict[str, tuple[float, tuple[str, ...]]]:
+    """EVALS, plus the donor test's view conditions on `donor_view` when a camera is named."""
+    if not donor_view:
+        return EVALS
+    views = {k: c for k, c in evidence.eval_sets(donor_view)["donor"].items() if k != "donor"}
+    return {**EVALS, **{k: (c.dropout, (*c.policy_args, *c.env_args)) for k, c in views.items()}}
 
 
 def record(out: Path, task: str, episodes: int, msaa: int, cue_visible: bool, privileged: bool) -> Path:
@@ -99,7 +112,7 @@ def checkpoint_of(out: Path, task: str, mode_name: str, seed: int) -> Path:
 
 
 def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: Path | None, msaa: int,
-             privileged: bool = False, init_from: str | None = None) -> dict:
+             privileged: bool = False, init_from: str | None = None, donor_view: str | None = None) -> dict:
     from lerobot_evoscene.envs.tasks import make_task
     from lerobot_evoscene.tools.demo import run_side_by_side
 
@@ -116,7 +129,14 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
         cell_name = f"{mode_name}_from_{init_from}"
     folder = s.out / task / cell_name / f"seed{seed}"
     result_file = folder / "cell.json"
-    if result_file.is_file() and set(json.loads(result_file.read_text())["evals"]) >= set(EVALS):
+    if result_file.is_file():  # an earlier run's donor view stays in the cell; one cell, one view
+        before = json.loads(result_file.read_text()).get("donor_view")
+        if before and donor_view and before != donor_view:
+            raise SystemExit(f"{result_file} holds the donor test on the {before!r} view; evaluate "
+                             f"--donor-view={donor_view} into another --out.")
+        donor_view = donor_view or before
+    wanted = evals_for(donor_view)
+    if result_file.is_file() and set(json.loads(result_file.read_text())["evals"]) >= set(wanted):
         print(f"[{task} / {mode_name} / seed {seed}] done before, kept", flush=True)
         return json.loads(result_file.read_text())
     print(f"[{task} / {mode_name} / seed {seed}] {mode.note}", flush=True)
@@ -129,7 +149,7 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
     cell = evidence.Cell(task, True)
     always = (f"--env.msaa_samples={msaa}",)
     todo = {}
-    for name, (dropout, extra) in EVALS.items():
+    for name, (dropout, extra) in wanted.items():
         if (folder / f"eval_{name}" / "eval_info.json").is_file():
             continue
         if mode.cue_visible:  # the ceiling keeps the cue in view in every evaluation too
@@ -140,13 +160,13 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
                       folder / f"eval_{name}.log")
     if todo:
         run_side_by_side(todo, env=evidence.ENV)
-    evals = {name: evidence.read_successes(folder / f"eval_{name}") for name in EVALS}
+    evals = {name: evidence.read_successes(folder / f"eval_{name}") for name in wanted}
     result = {"task": task, "mode": cell_name, "mode_note": mode.note + (f"; starts from the {init_from} "
                                                                          "checkpoint" if init_from else ""),
               "init_from": init_from, "train_args": list(train_args),
               "seed": seed, "steps": s.steps, "batch_size": s.batch_size, "data": str(data),
               "eval_seed": s.eval_seed, "msaa_samples": msaa, "privileged_teacher": privileged, "chance": make_task(task).chance, "train": train_info,
-              "evals": {k: {**v, "args": list(EVALS[k][1])} for k, v in evals.items()}}
+              "donor_view": donor_view, "evals": {k: {**v, "args": list(wanted[k][1])} for k, v in evals.items()}}
     result_file.write_text(json.dumps(result, indent=2) + "\n")
     print("  " + "  ".join(f"{k} {v['pc_success']:.0f}%" for k, v in evals.items())
           + f"  ({evals['recurrent']['n']} episodes; training {train_info['train_wall_s'] / 60:.1f} min)", flush=True)
@@ -176,12 +196,13 @@ def report(out: Path) -> dict:
     rows = []
     for c in cells:
         entry = {"task": c["task"], "mode": c["mode"], "seed": c["seed"], "steps": c["steps"],
+                 "donor_view": c.get("donor_view"),
                  "chance_pc": round(100 * c["chance"], 1), "train_min": round(c["train"]["train_wall_s"] / 60, 1),
                  "updt_s": c["train"]["updt_s"]}
         for name, e in c["evals"].items():
             entry[name] = evidence.success_rate(e["successes"])
         entry["recurrent_by_cue"] = success_by_cue(c["task"], c["evals"]["recurrent"]["successes"], c["eval_seed"])
-        for name, other in PAIRS:
+        for name, other in PAIRS + DONOR_VIEW_PAIRS:
             if other not in c["evals"]:
                 continue
             entry[f"{name}_vs_{other}"] = evidence.paired_difference(c["evals"][name]["successes"],
@@ -211,6 +232,15 @@ def report(out: Path) -> dict:
         if r["recurrent_by_cue"]:
             print(f"{r['task']} / {r['mode']} / seed {r['seed']}: recurrent successes by cue "
                   + ", ".join(f"{k} {v}" for k, v in r["recurrent_by_cue"].items()))
+    donors = [r for r in rows if any(f"{own}_vs_{other}" in r for own, other in DONOR_VIEW_PAIRS)]
+    if donors:
+        print("\n| task | training prior | seed | donor view | own prior, view replaced | donor prior, view replaced "
+              "| own - donor | own prior, view blanked | donor prior, view blanked | own - donor |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for r in donors:
+            cols = [f"{pc(r[own])} | {pc(r[other])} | {vs(r, f'{own}_vs_{other}')}" if own in r else "- | - | -"
+                    for own, other in DONOR_VIEW_PAIRS]
+            print(f"| {r['task']} | {r['mode']} | {r['seed']} | {r['donor_view']} | " + " | ".join(cols) + " |")
     print(f"total training: {result['total_train_min']:.1f} min")
     return result
 
@@ -231,6 +261,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--init-from", default=None, choices=list(MODES),
                    help="start each mode's training from this mode's checkpoint of the same task and seed (a "
                         "curriculum, e.g. cue_visible); the cells are named <mode>_from_<init>")
+    p.add_argument("--donor-view", default=None, help="also run the donor test with this camera's frame replaced "
+                   "by another episode's, and blanked (own and donor prior each)")
     evidence.add_budget_args(p, steps=1500)
     a = p.parse_args(argv)
     out = a.out.resolve()
@@ -243,7 +275,7 @@ def main(argv: list[str] | None = None) -> None:
     for seed in (int(x) for x in a.seeds.split(",")):
         for mode in modes:
             run_cell(s, a.task, mode, seed, a.data.resolve() if a.data else None, a.msaa_samples,
-                     a.privileged_teacher, a.init_from)
+                     a.privileged_teacher, a.init_from, a.donor_view)
     report(out)
 
 

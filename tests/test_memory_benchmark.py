@@ -40,7 +40,7 @@ def test_the_spanning_unroll_reaches_from_the_last_cue_call_to_the_latest_decisi
     assert longest == span
 
 
-def _cell(out: Path, mode: str, recurrent: list[bool], cold: list[bool]):
+def _cell(out: Path, mode: str, recurrent: list[bool], cold: list[bool], more: dict | None = None):
     folder = out / "remember_side" / mode / "seed0"
     folder.mkdir(parents=True)
     n = len(recurrent)
@@ -50,9 +50,28 @@ def _cell(out: Path, mode: str, recurrent: list[bool], cold: list[bool]):
 
     (folder / "cell.json").write_text(json.dumps({
         "task": "remember_side", "mode": mode, "seed": 0, "steps": 10, "chance": 0.5, "eval_seed": 5000,
-        "train": {"train_wall_s": 120.0, "updt_s": 0.5},
+        "train": {"train_wall_s": 120.0, "updt_s": 0.5}, "donor_view": "external" if more else None,
         "evals": {"recurrent": ev(recurrent), "cold_prior": ev(cold), "dropped_after_cue": ev(cold),
-                  "blind": ev([False] * n), "donor_prior": ev(recurrent)}}))
+                  "blind": ev([False] * n), "donor_prior": ev(recurrent),
+                  **{k: ev(v) for k, v in (more or {}).items()}}}))
+
+
+def test_the_donor_view_conditions_are_the_evidence_runners_and_change_one_camera():
+    assert memory.evals_for(None) is memory.EVALS
+    e = memory.evals_for("external")
+    assert set(e) - set(memory.EVALS) == {k for pair in memory.DONOR_VIEW_PAIRS for k in pair}
+    assert e["own_view_replaced"] == (0.0, ("--policy.donor_view=external",))
+    assert e["donor_view_replaced"] == (0.0, ("--policy.prior_source=donor", "--policy.donor_view=external"))
+    assert e["donor_view_blanked"] == (0.0, ("--policy.prior_source=donor", "--env.events=drop_view:external@0"))
+
+
+def test_report_pairs_own_and_donor_prior_under_a_replaced_view(tmp_path):
+    _cell(tmp_path, "bptt_span", [True] * 4, [False] * 4, more={
+        "own_view_replaced": [True, True, False, False], "donor_view_replaced": [False, False, False, True]})
+    (c,) = memory.report(tmp_path)["cells"]
+    assert c["own_view_replaced_vs_donor_view_replaced"] == {"diff_pc": 25.0, "won": 2, "lost": 1,
+                                                             "sign_test_p": 1.0}
+    assert c["donor_view"] == "external" and "own_view_blanked_vs_donor_view_blanked" not in c
 
 
 def test_report_pairs_recurrent_with_cold_prior_on_the_same_episodes(tmp_path):
