@@ -40,6 +40,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
 from train_log import LOG  # noqa: E402
 
+from lerobot_evoscene.tools.success_stats import sign_test_p  # noqa: E402
+
 BIN = Path(sys.executable).parent
 CONFIGS = REPO / "policy_configs"
 ENV = {"HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "WANDB_MODE": "disabled",
@@ -297,15 +299,6 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
     print(f"  trained {evals['trained']['pc_success']:.0f}%  every view dropped {evals['blind']['pc_success']:.0f}%"
           f"  ({evals['trained']['n']} episodes; training {train['train_wall_s'] / 60:.1f} min)", flush=True)
     return result
-
-
-def sign_test_p(wins: int, losses: int) -> float:
-    """Two-sided exact sign test over the episodes where the two rows differ."""
-    n = wins + losses
-    if n == 0:
-        return 1.0
-    k = min(wins, losses)
-    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
 
 
 def paired_difference(successes: list[bool], against: list[bool]) -> dict:

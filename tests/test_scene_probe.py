@@ -78,6 +78,17 @@ def test_carry_changes_s_p_after_the_first_chunk_and_cold_never_carries(recordin
     again = scene_probe.collect_scene_states({"carry": (policy, True)}, pre, ds, frames)["carry"]
     assert all(np.array_equal(carried[f], again[f]) for f in carried)  # fixed noise: reproducible
     assert policy.config.prior_mode == "cold"  # the checkpoint's own setting is restored
+    # The donor test: the carry itself is untouched; each frame also gets the chunk with the head view taken from
+    # the other episode, from the own and from the other episode's prior.
+    donor = scene_probe.collect_scene_states({"carry": (policy, True)}, pre, ds, frames, donor_view="head")
+    assert all(np.array_equal(carried[f], donor["carry"][f]) for f in carried)
+    own, other = donor["carry/own_view_replaced"], donor["carry/donor_view_replaced"]
+    assert set(own) == set(other) == set(carried)
+    for start in (first, second):  # every episode's first chunk starts from the same learned prior
+        assert np.allclose(own[start], other[start], atol=1e-6)
+        assert not np.allclose(own[start], carried[start], atol=1e-4)  # but sees another episode's head frame
+    for later in (first + 4, second + 4):  # carried priors differ between episodes: the donor's is not the own
+        assert not np.allclose(own[later], other[later], atol=1e-4)
 
 
 
@@ -85,8 +96,14 @@ def test_probe_end_to_end_scores_every_condition_on_held_out_episodes(recording_
     root, ckpt = recording_and_policy
     out, fig = tmp_path / "probe.json", tmp_path / "probe.png"
     scene_probe.main(["--checkpoint", str(ckpt), "--dataset-root", str(root), "--repo-id", "local/reach",
-                      "--grid", "4", "--held-out", "0.34", "--out", str(out), "--figure", str(fig)])
+                      "--grid", "4", "--held-out", "0.34", "--out", str(out), "--figure", str(fig),
+                      "--donor-view", "wrist"])
     r = json.loads(out.read_text())
+    d = r["donor_view_test"]
+    assert d["view"] == "wrist" and d["own_vs_donor"]["episodes"] == 2
+    assert d["own_vs_donor"]["won"] + d["own_vs_donor"]["lost"] <= 2 and 0 < d["own_vs_donor"]["sign_test_p"] <= 1
+    assert d["own_vs_donor"]["abs_rel_margin"] == pytest.approx(
+        d["donor_view_replaced"]["abs_rel"] - d["own_view_replaced"]["abs_rel"])
     assert (r["train_episodes"], r["held_out_episodes"]) == (4, 2)
     assert set(r["results"]) == {"recurrent", "cold", "random_init", "mean_depth"}
     for res in r["results"].values():

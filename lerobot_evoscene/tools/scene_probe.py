@@ -1,7 +1,7 @@
 """Scene depth read from the scene alone: a linear probe fitted on frozen s_p to each view's teacher depth.
 
     python -m lerobot_evoscene.tools.scene_probe --checkpoint CKPT --dataset-root DIR --repo-id local/reach \
-        [--held-out 0.2] [--grid 12] [--out result.json] [--figure probe.png]
+        [--held-out 0.2] [--grid 12] [--donor-view head] [--out result.json] [--figure probe.png]
 
 The paper decodes geometry from s_p through a frozen 3D head (App. F/G). g_depth (the `geo` hook) also reads
 the other views' image tokens, so its decode overstates what the scene representation holds; this probe sees
@@ -13,6 +13,8 @@ episodes) on training episodes and scored on held-out episodes, at every re-obse
 - `cold`: the same checkpoint's s_p with the learned first-chunk prior at every frame;
 - `random_init`: the same probe on a random-init model of the same config (recurrent carry);
 - `mean_depth`: the training frames' mean log-depth per pixel, no features at all.
+`--donor-view V` adds the paper's donor-prior test on s_p (`donor_view_test`): camera V's frame replaced by
+another episode's, the carried probe's error on V's true depth from the own against the other episode's prior.
 Depth targets are the teacher's per-view depth (the recorder's teacher data), average-pooled in log space to a
 `grid` x `grid` map per view.
 """
@@ -88,14 +90,22 @@ def fit_probe(x: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int = 0) -
 
 @torch.no_grad()
 def collect_scene_states(conditions: dict[str, tuple], preprocessor, dataset, frames_by_episode: dict[int, list[int]],
-                         group: int = 16, seed: int = 0) -> dict[str, dict[int, np.ndarray]]:
+                         group: int = 16, seed: int = 0, donor_view: str | None = None
+                         ) -> dict[str, dict[int, np.ndarray]]:
     """s_p (flattened) at each listed frame, per condition `name: (policy, carry)`.
 
     `carry` writes each chunk's scene back as the next chunk's prior (the deployed path); otherwise every frame
     starts from the learned first-chunk prior. Episodes run `group` at a time as batch rows, in step: a row
     whose episode has ended repeats its last frame, and what it gives is not kept. Each frame is decoded once.
+
+    `donor_view` (the paper's App. G protocol, on carried conditions): at each frame, also the s_p of the same
+    chunk with that camera's frame taken from another row's episode (the next row, at the same step), once from
+    the row's own carried prior (`<name>/own_view_replaced`) and once from that other episode's prior
+    (`<name>/donor_view_replaced`). Neither is written back: the carry itself runs on the true frames.
     """
     from torch.utils.data import default_collate
+
+    from lerobot_evoscene.prior_donor import donor_prior, with_donor_view
 
     n = {name: pol.config.n_action_steps for name, (pol, _) in conditions.items()}
     modes = {name: pol.config.prior_mode for name, (pol, _) in conditions.items()}
@@ -117,6 +127,16 @@ def collect_scene_states(conditions: dict[str, tuple], preprocessor, dataset, fr
                           if key.startswith("observation.") or key in ("task", "index")} for f in frames]
                 batch = preprocessor(default_collate(items))
                 for name, (pol, carry) in conditions.items():
+                    if carry and donor_view:
+                        inp = pol._inputs(batch, training=False)
+                        own = pol.scene_prior  # what this chunk starts from, before it is advanced
+                        own = pol.model.first_chunk_prior(len(frames)) if own is None else own
+                        replaced = with_donor_view(inp.images, pol.image_keys, donor_view)
+                        for tag, prior in (("own_view_replaced", own), ("donor_view_replaced", donor_prior(own))):
+                            s_p = pol.model.encode_prefix(replaced, inp.lang_tokens, inp.lang_mask, prior).s_p
+                            for row, r in enumerate(rows):
+                                if k < len(r):
+                                    out.setdefault(f"{name}/{tag}", {})[r[k]] = s_p[row].float().flatten().numpy()
                     if carry:  # the deployed chunk: its prefix's s_p, and the prior advanced past it
                         pol.predict_action_chunk(batch, executed_steps=n[name])
                         s_p = pol.last_chunk_info["s_p"]
@@ -134,7 +154,7 @@ def collect_scene_states(conditions: dict[str, tuple], preprocessor, dataset, fr
 
 
 def scene_depth_probe(checkpoint: Path, dataset_root: Path, repo_id: str, held_out: float = 0.2, grid: int = 12,
-                      max_episodes: int | None = None, seed: int = 0) -> dict:
+                      max_episodes: int | None = None, seed: int = 0, donor_view: str | None = None) -> dict:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
 
@@ -150,6 +170,8 @@ def scene_depth_probe(checkpoint: Path, dataset_root: Path, repo_id: str, held_o
         raise ValueError(f"{checkpoint} has no scene prefix (scene_prefix=false): there is no s_p to probe.")
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     views = [view_name(k) for k in policy.image_keys]
+    if donor_view and donor_view not in views:
+        raise ValueError(f"--donor-view {donor_view!r} is no camera of this checkpoint; its cameras are {views}.")
     try:
         columns = read_columns(dataset_root, [depth_key(v) for v in views])
     except (FileNotFoundError, KeyError) as e:
@@ -182,10 +204,11 @@ def scene_depth_probe(checkpoint: Path, dataset_root: Path, repo_id: str, held_o
     conditions = {"recurrent": (policy, True), "cold": (policy, False), "random_init": (random_policy, True)}
     y_flat = y.reshape(len(y), -1)
     results, predictions = {}, {}
-    states = collect_scene_states(conditions, pre, dataset, frames_by_episode, seed=seed)
+    states = collect_scene_states(conditions, pre, dataset, frames_by_episode, seed=seed, donor_view=donor_view)
+    probes = {}
     for name in conditions:
         x = np.stack([states[name][f] for f in frames])
-        probe = fit_probe(x[~is_test], y_flat[~is_test], groups[~is_test], seed)
+        probe = probes[name] = fit_probe(x[~is_test], y_flat[~is_test], groups[~is_test], seed)
         pred = probe.predict(x[is_test]).reshape(-1, len(views), grid * grid)
         results[name] = {**depth_errors(pred, y[is_test], views), "ridge_strength": probe.strength,
                          "features": int(x.shape[1])}
@@ -195,14 +218,49 @@ def scene_depth_probe(checkpoint: Path, dataset_root: Path, repo_id: str, held_o
     mean_pred = np.broadcast_to(y[~is_test].mean(0), y[is_test].shape)
     results["mean_depth"] = depth_errors(mean_pred, y[is_test], views)
     predictions["mean_depth"] = mean_pred
+    test_frames = [f for f, t in zip(frames, is_test) if t]
+    donor = None
+    if donor_view:
+        donor = donor_view_test(probes["recurrent"], states, test_frames, [ep_of[f] for f in test_frames],
+                                y[is_test], views.index(donor_view), grid)
+        donor["view"] = donor_view
+        d = donor["own_vs_donor"]
+        print(f"  {donor_view} view replaced: AbsRel own prior {donor['own_view_replaced']['abs_rel']:.3f}, donor "
+              f"prior {donor['donor_view_replaced']['abs_rel']:.3f}; own better in {d['won']} episodes, worse in "
+              f"{d['lost']} (p={d['sign_test_p']:.3f})", flush=True)
     return {
         "checkpoint": str(checkpoint), "dataset": str(dataset_root), "views": views, "grid": grid,
         "n_action_steps": n, "train_episodes": len(episodes) - n_test, "held_out_episodes": n_test,
         "train_frames": int((~is_test).sum()), "held_out_frames": int(is_test.sum()),
         "decoder": "ridge regression on frozen s_p (prior slots' final VLM states), nothing else",
-        "results": results, "wall_time_s": round(time.time() - t0, 1),
+        "results": results, "donor_view_test": donor, "wall_time_s": round(time.time() - t0, 1),
         "_figure": {"truth": y[is_test], "predictions": predictions},
     }
+
+
+def donor_view_test(probe: RidgeProbe, states: dict, frames: list[int], episodes: list[int], y: np.ndarray,
+                    view: int, grid: int) -> dict:
+    """The probe fitted on the carried s_p, read on the replaced view's true depth from the s_p of a chunk whose
+    view came from another episode: own prior against that episode's prior. A prior that holds its own scene
+    gives the lower error; per held-out episode (mean AbsRel over its frames), won and lost with a sign test."""
+    from lerobot_evoscene.tools.success_stats import sign_test_p
+
+    def decode(tag):
+        x = np.stack([states[f"recurrent/{tag}"][f] for f in frames])
+        pred = probe.predict(x).reshape(len(frames), -1, grid * grid)[:, view]
+        true = y[:, view]
+        per_frame = np.mean(np.abs(np.exp(pred) - np.exp(true)) / np.exp(true), axis=1)
+        return depth_errors(pred[:, None], true[:, None], ["view"])["view"], per_frame
+
+    (own, own_f), (other, other_f) = decode("own_view_replaced"), decode("donor_view_replaced")
+    eps = sorted(set(episodes))
+    by_ep = {e: (np.mean([o for o, x in zip(own_f, episodes) if x == e]),
+                 np.mean([d for d, x in zip(other_f, episodes) if x == e])) for e in eps}
+    won = sum(o < d for o, d in by_ep.values())
+    lost = sum(o > d for o, d in by_ep.values())
+    return {"own_view_replaced": own, "donor_view_replaced": other,
+            "own_vs_donor": {"abs_rel_margin": float(other["abs_rel"] - own["abs_rel"]), "episodes": len(eps),
+                             "won": int(won), "lost": int(lost), "sign_test_p": sign_test_p(won, lost)}}
 
 
 def probe_figure(result: dict, out: Path) -> Path:
@@ -246,13 +304,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="write the result as JSON here")
     p.add_argument("--figure", type=Path, default=None, help="draw the first held-out frame's decode here")
+    p.add_argument("--donor-view", default=None, help="also the donor test (App. G): this camera's frame replaced "
+                   "by another episode's, s_p from the own against that episode's prior, scored on this view")
     a = p.parse_args(argv)
     if not (a.checkpoint / "config.json").is_file():
         p.error(f"--checkpoint {a.checkpoint} has no config.json; give a folder saved by save_pretrained.")
     if not 0.0 < a.held_out < 1.0 or a.grid < 1:
         p.error("--held-out must be in (0, 1) and --grid >= 1.")
     try:
-        r = scene_depth_probe(a.checkpoint, a.dataset_root, a.repo_id, a.held_out, a.grid, a.max_episodes, a.seed)
+        r = scene_depth_probe(a.checkpoint, a.dataset_root, a.repo_id, a.held_out, a.grid, a.max_episodes, a.seed,
+                              a.donor_view)
     except ValueError as e:
         p.error(str(e))
     if a.figure:

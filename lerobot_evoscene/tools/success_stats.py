@@ -1,4 +1,5 @@
-"""Success rates with their uncertainty: a suite result is reported as k/n with a 95% Wilson interval."""
+"""Success rates with their uncertainty: a suite result is reported as k/n with a 95% Wilson interval, and two
+runs on the same episodes are compared by an exact sign test over the episodes where they differ."""
 
 from __future__ import annotations
 
@@ -23,3 +24,12 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
 def describe(successes: int, n: int) -> str:
     lo, hi = wilson_interval(successes, n)
     return f"{100 * successes / n:.0f}% ({successes}/{n}, 95% CI {100 * lo:.0f}-{100 * hi:.0f}%)"
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """Two-sided exact sign test over the paired episodes where the two runs differ."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    k = min(wins, losses)
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
