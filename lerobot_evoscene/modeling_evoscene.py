@@ -219,9 +219,10 @@ class EvoScenePolicy(PreTrainedPolicy):
             inp.images = with_donor_view(inp.images, self.image_keys, self.config.donor_view)
         if self.config.prior_source == "donor" and ticket.prior is not None:
             prior = donor_prior(prior)
+        noise = noise if noise is not None else self._noise(inp.batch_size, inp.state.device)
         actions, scene, prefix = self._sample(inp, prior, noise, action_guidance=guidance, with_prefix=True)
         self._scene_state.commit(ticket, scene if recurrent else None, actions,
-                                 self._rescene(prefix, inp.state) if recurrent else None)
+                                 self._rescene(prefix, inp.state, noise[1]) if recurrent else None)
         carried = recurrent and ticket.prior is not None
         self.last_chunk_info = {"prior_mismatch": prior_mismatch(prefix.s_p, prior) if carried else None,
                                 "executed_steps": ticket.executed_steps, "s_p": prefix.s_p}
@@ -229,10 +230,11 @@ class EvoScenePolicy(PreTrainedPolicy):
             logger.debug("prior mismatch per row: %s", self.last_chunk_info["prior_mismatch"].tolist())
         return actions
 
-    def _rescene(self, prefix, state: Tensor):
+    def _rescene(self, prefix, state: Tensor, scene_noise: Tensor):
         """With sampled key frames: executed count -> this chunk's scene after it, from a scene-only pass over
         the chunk's kept prefix at offsets holding that count (the joint pass has only key_frame_offsets).
-        None with fixed key frames, which take the nearest one."""
+        None with fixed key frames, which take the nearest one. The pass starts from the chunk's own scene
+        noise: it draws nothing, so the noise stream of later chunks is the same whether it runs or not."""
         if self.model.scene_offset_embed is None:
             return None
         cfg = self.config
@@ -240,8 +242,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         @torch.no_grad()
         def scene_after(executed: int) -> Tensor:
             offsets = offsets_ending_at(executed, cfg.num_key_frames, cfg.chunk_size)
-            _, z_noise = self._noise(state.shape[0], state.device)
-            return self.model.sample_scene(prefix, state, z_noise, offsets)[:, offsets.index(executed)]
+            return self.model.sample_scene(prefix, state, scene_noise, offsets)[:, offsets.index(executed)]
 
         return scene_after
 

@@ -153,13 +153,12 @@ def test_an_off_grid_count_gets_the_scene_denoised_at_that_count(caplog):
     inp = p._inputs(first, training=False)
     prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, p.model.first_chunk_prior(1))
     for executed in (1, 4, 6):
-        torch.manual_seed(7)
+        rng = torch.get_rng_state()
         with caplog.at_level(logging.WARNING):
             got = p._scene_state.peek_prior(executed)
-        torch.manual_seed(7)
-        _, z = p._noise(1, "cpu")
+        assert torch.equal(torch.get_rng_state(), rng)  # draws nothing: later chunks' noise is unchanged
         at = offsets_ending_at(executed, 3, 8)
-        expected = p.model.sample_scene(prefix, inp.state, z, at)[:, at.index(executed)]
+        expected = p.model.sample_scene(prefix, inp.state, noise[1], at)[:, at.index(executed)]  # the chunk's own
         torch.testing.assert_close(got, expected)
     assert "nearest" not in caplog.text and "key frames" not in caplog.text
     # A count on the grid takes the joint pass's own key frame, with no second pass; an off-grid count
