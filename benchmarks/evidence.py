@@ -135,6 +135,7 @@ CONDITION_TITLES = {"trained": "0%", "dropout25": "25% per view and step", "drop
                     "blind_after_first": "every view after the first re-observation", "blind": "every view"}
 DONOR_PAIRS = {"all views": ("trained", "donor"), "view replaced": ("own_view_replaced", "donor_view_replaced"),
                "view blanked": ("own_view_blanked", "donor_view_blanked")}
+CELL_BUDGET_MIN = 30.0  # the training budget of one cell on this machine; the report flags a cell past it
 SIDE_BY_SIDE = 4  # lerobot-evals at once: each renders on one thread; more only queue for the two cores
 
 
@@ -332,6 +333,7 @@ def report(out: Path, baseline: str = "baseline") -> dict:
                  "blind_pc": c["eval"]["blind"]["pc_success"], "chance_pc": round(100 * c["chance"], 1),
                  "train_min": round(c["train"]["train_wall_s"] / 60, 1), "updt_s": c["train"]["updt_s"],
                  "params": c["train"]["params"]}
+        entry["over_budget"] = not ROWS[c["row"]].eval_of and entry["train_min"] > CELL_BUDGET_MIN
         base = next((b for b in cells if b["task"] == c["task"] and b["seed"] == c["seed"] and b["row"] == baseline
                      and b["eval_seed"] == c["eval_seed"]), None)
         if base is not None and c["row"] != baseline and base["eval"]["trained"]["n"] == t["n"]:
@@ -364,6 +366,10 @@ def report(out: Path, baseline: str = "baseline") -> dict:
               f"{r['wilson_95_pc'][1]:.0f}) | {r['blind_pc']:.0f}% | {r['chance_pc']:.0f}% | {vs_s} | "
               f"{r['train_min']:.1f} min | {step} |")
     print(f"total training: {result['total_train_min']:.1f} min")
+    for r in rows:
+        if r["over_budget"]:
+            print(f"over the {CELL_BUDGET_MIN:.0f}-minute training budget: {r['task']} / {r['row']} / seed "
+                  f"{r['seed']} ({r['train_min']:.1f} min)")
     _print_dropout_and_donor(rows)
     return result
 

@@ -45,6 +45,15 @@ def _cell(out: Path, row: str, successes: list[bool], seed: int = 0, more: dict 
                  **{k: _run(v) for k, v in (more or {}).items()}}}))
 
 
+def test_report_flags_a_cell_trained_past_the_budget(tmp_path):
+    _cell(tmp_path, "baseline", [True, False])
+    slow = tmp_path / "reach_rand" / "baseline" / "seed0" / "cell.json"
+    c = json.loads(slow.read_text())
+    c["train"]["train_wall_s"] = 60 * (evidence.CELL_BUDGET_MIN + 1)
+    slow.write_text(json.dumps(c))
+    assert evidence.report(tmp_path)["cells"][0]["over_budget"]
+
+
 def test_eval_sets_blank_views_as_named_and_the_donor_test_only_where_a_prior_is_carried():
     s = evidence.Settings(Path("x"), evals=("base", "camera_dropout", "donor"), donor_view="wrist")
     assert set(s.conditions(evidence.ROWS["baseline"])) == {"trained", "blind", *evidence.CAMERA_DROPOUT}
@@ -89,6 +98,7 @@ def test_report_pairs_each_row_with_the_baseline_on_the_same_episodes(tmp_path):
     assert by_row["geo"]["vs_baseline"] == {"diff_pc": 25.0, "won": 2, "lost": 1, "sign_test_p": 1.0}
     assert by_row["prior"]["vs_baseline"]["won"] == 2 and by_row["prior"]["vs_baseline"]["lost"] == 0
     assert r["total_train_min"] == 2.0  # the prior row trains nothing
+    assert not any(c["over_budget"] for c in r["cells"])
     assert json.loads((tmp_path / "report.json").read_text()) == r
 
 
