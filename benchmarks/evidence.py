@@ -386,14 +386,16 @@ def _print_dropout_and_donor(rows: list[dict]) -> None:
     dropped = [r for r in rows if "camera_dropout" in r]
     if dropped:
         names = ("trained", *CAMERA_DROPOUT, "blind")
-        print("\ncamera dropout | task | row | seed | " + " | ".join(CONDITION_TITLES[k] for k in names) + " |")
+        print("\ncamera dropout, success (95% Wilson):")
+        print("| task | row | seed | " + " | ".join(CONDITION_TITLES[k] for k in names) + " |")
         print("|---|---|---|" + "---|" * len(names))
         for r in dropped:
             cells = [_rate(r["camera_dropout"][k]) if k in r["camera_dropout"] else "-" for k in names]
             print(f"| {r['task']} | {r['row']} | {r['seed']} | " + " | ".join(cells) + " |")
     donors = [r for r in rows if "donor" in r]
     if donors:
-        print("\ndonor test | task | row | seed | views | own prior | donor prior | own - donor (won/lost, p) |")
+        print("\nprior-content (donor) test, success (95% Wilson):")
+        print("| task | row | seed | views | own prior | donor prior | own - donor (won/lost, p) |")
         print("|---|---|---|---|---|---|---|")
         for r in donors:
             for name in DONOR_PAIRS:
