@@ -401,7 +401,7 @@ def _print_dropout_and_donor(rows: list[dict]) -> None:
             for name in DONOR_PAIRS:
                 if name in r["donor"]:
                     d = r["donor"][name]
-                    views = name.replace("view", f"{r['donor']['view']} view")
+                    views = name.replace("view ", f"{r['donor']['view']} view ", 1) if name != "all views" else name
                     print(f"| {r['task']} | {r['row']} | {r['seed']} | {views} | {_rate(d['own'])} | "
                           f"{_rate(d['donor'])} | {_paired(d['own_vs_donor'])} |")
 
