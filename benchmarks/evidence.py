@@ -334,6 +334,13 @@ def report(out: Path, baseline: str = "baseline") -> dict:
                  "train_min": round(c["train"]["train_wall_s"] / 60, 1), "updt_s": c["train"]["updt_s"],
                  "params": c["train"]["params"]}
         entry["over_budget"] = not ROWS[c["row"]].eval_of and entry["train_min"] > CELL_BUDGET_MIN
+        of = ROWS[c["row"]].eval_of if c["row"] in ROWS else None
+        same = next((b for b in cells if of and b["task"] == c["task"] and b["seed"] == c["seed"] and b["row"] == of
+                     and b["eval_seed"] == c["eval_seed"]), None)
+        if same is not None:  # what the row's own evaluation setting changes on the very checkpoint
+            entry["vs_checkpoint_row"] = {"row": of, **{
+                k: paired_difference(c["eval"][k]["successes"], same["eval"][k]["successes"])
+                for k in c["eval"] if k in same["eval"]}}
         base = next((b for b in cells if b["task"] == c["task"] and b["seed"] == c["seed"] and b["row"] == baseline
                      and b["eval_seed"] == c["eval_seed"]), None)
         if base is not None and c["row"] != baseline and base["eval"]["trained"]["n"] == t["n"]:
@@ -370,6 +377,12 @@ def report(out: Path, baseline: str = "baseline") -> dict:
         if r["over_budget"]:
             print(f"over the {CELL_BUDGET_MIN:.0f}-minute training budget: {r['task']} / {r['row']} / seed "
                   f"{r['seed']} ({r['train_min']:.1f} min)")
+    titles = {**CONDITION_TITLES, "trained": "all views", "blind": "every view dropped"}
+    for r in rows:
+        if "vs_checkpoint_row" in r:
+            v = r["vs_checkpoint_row"]
+            print(f"{r['task']} / {r['row']} / seed {r['seed']} against {v['row']} (the same checkpoint): "
+                  + ", ".join(f"{titles.get(k, k)} {_paired(d)}" for k, d in v.items() if k != "row"))
     _print_dropout_and_donor(rows)
     return result
 

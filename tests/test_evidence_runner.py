@@ -97,6 +97,11 @@ def test_report_pairs_each_row_with_the_baseline_on_the_same_episodes(tmp_path):
     assert "vs_baseline" not in by_row["baseline"]
     assert by_row["geo"]["vs_baseline"] == {"diff_pc": 25.0, "won": 2, "lost": 1, "sign_test_p": 1.0}
     assert by_row["prior"]["vs_baseline"]["won"] == 2 and by_row["prior"]["vs_baseline"]["lost"] == 0
+    # The prior row is also paired with the row whose checkpoint it evaluates (geo), condition by condition.
+    assert by_row["prior"]["vs_checkpoint_row"]["row"] == "geo"
+    assert by_row["prior"]["vs_checkpoint_row"]["trained"] == {"diff_pc": 25.0, "won": 1, "lost": 0,
+                                                               "sign_test_p": 1.0}
+    assert "vs_checkpoint_row" not in by_row["geo"]
     assert r["total_train_min"] == 2.0  # the prior row trains nothing
     assert not any(c["over_budget"] for c in r["cells"])
     assert json.loads((tmp_path / "report.json").read_text()) == r
