@@ -290,7 +290,8 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
         run_side_by_side(dict(batches[i:i + SIDE_BY_SIDE]), env=ENV)
     # Every evaluation this cell has had, including those of eval sets asked for by an earlier run.
     known = {k: c for conds in eval_sets(s.donor_view).values() for k, c in conds.items()}
-    evals = {k: read_successes(folder / f"eval_{k}") for k in known if (folder / f"eval_{k}" / "eval_info.json").is_file()}
+    evals = {k: read_successes(folder / f"eval_{k}") for k in known
+             if (folder / f"eval_{k}" / "eval_info.json").is_file()}
     result = {"task": name, "suite_task": cell.task, "randomized": cell.randomized, "row": row_name,
               "row_note": row.note, "seed": seed, "steps": s.steps, "batch_size": s.batch_size,
               "episodes_recorded": s.episodes, "eval_seed": s.eval_seed, "chance": make_task(cell.task).chance,
@@ -319,6 +320,12 @@ def success_rate(successes: list[bool]) -> dict:
     return {"pc": round(100 * k / n, 1), "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)], "n": n}
 
 
+def _paired_cell(cells: list[dict], c: dict, row: str) -> dict | None:
+    """`row`'s cell on the same task, seed and evaluation episodes as cell `c`, if it ran."""
+    return next((b for b in cells if b["task"] == c["task"] and b["seed"] == c["seed"] and b["row"] == row
+                 and b["eval_seed"] == c["eval_seed"]), None)
+
+
 def report(out: Path, baseline: str = "baseline") -> dict:
     from lerobot_evoscene.tools.success_stats import wilson_interval
 
@@ -333,16 +340,14 @@ def report(out: Path, baseline: str = "baseline") -> dict:
                  "blind_pc": c["eval"]["blind"]["pc_success"], "chance_pc": round(100 * c["chance"], 1),
                  "train_min": round(c["train"]["train_wall_s"] / 60, 1), "updt_s": c["train"]["updt_s"],
                  "params": c["train"]["params"]}
-        entry["over_budget"] = not ROWS[c["row"]].eval_of and entry["train_min"] > CELL_BUDGET_MIN
-        of = ROWS[c["row"]].eval_of if c["row"] in ROWS else None
-        same = next((b for b in cells if of and b["task"] == c["task"] and b["seed"] == c["seed"] and b["row"] == of
-                     and b["eval_seed"] == c["eval_seed"]), None)
+        of = ROWS[c["row"]].eval_of
+        entry["over_budget"] = not of and entry["train_min"] > CELL_BUDGET_MIN
+        same = _paired_cell(cells, c, of) if of else None
         if same is not None:  # what the row's own evaluation setting changes on the very checkpoint
             entry["vs_checkpoint_row"] = {"row": of, **{
-                k: paired_difference(c["eval"][k]["successes"], same["eval"][k]["successes"])
-                for k in c["eval"] if k in same["eval"]}}
-        base = next((b for b in cells if b["task"] == c["task"] and b["seed"] == c["seed"] and b["row"] == baseline
-                     and b["eval_seed"] == c["eval_seed"]), None)
+                name: paired_difference(c["eval"][name]["successes"], same["eval"][name]["successes"])
+                for name in c["eval"] if name in same["eval"]}}
+        base = _paired_cell(cells, c, baseline)
         if base is not None and c["row"] != baseline and base["eval"]["trained"]["n"] == t["n"]:
             entry["vs_baseline"] = paired_difference(t["successes"], base["eval"]["trained"]["successes"])
         dropout = {k: success_rate(c["eval"][k]["successes"]) for k in ("trained", *CAMERA_DROPOUT, "blind")

@@ -82,8 +82,8 @@ EVALS: dict[str, tuple[float, tuple[str, ...]]] = {
 # Paired over the same episodes in the report: (name, against)
 PAIRS = (("recurrent", "cold_prior"), ("recurrent", "donor_prior"))
 # The donor test with one view replaced by another episode's frame, or blanked (`--donor-view`): own against
-# donor prior under each (the conditions are evidence.eval_sets' "donor" set).
-DONOR_VIEW_PAIRS = (("own_view_replaced", "donor_view_replaced"), ("own_view_blanked", "donor_view_blanked"))
+# donor prior under each, as in the evidence runner (its all-views pair is recurrent against donor_prior here).
+DONOR_VIEW_PAIRS = tuple(pair for name, pair in evidence.DONOR_PAIRS.items() if name != "all views")
 
 
 def evals_for(donor_view: str | None) -> dict[str, tuple[float, tuple[str, ...]]]:
@@ -129,16 +129,17 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
         cell_name = f"{mode_name}_from_{init_from}"
     folder = s.out / task / cell_name / f"seed{seed}"
     result_file = folder / "cell.json"
-    if result_file.is_file():  # an earlier run's donor view stays in the cell; one cell, one view
-        before = json.loads(result_file.read_text()).get("donor_view")
+    done = json.loads(result_file.read_text()) if result_file.is_file() else None
+    if done is not None:  # an earlier run's donor view stays in the cell; one cell, one view
+        before = done.get("donor_view")
         if before and donor_view and before != donor_view:
             raise SystemExit(f"{result_file} holds the donor test on the {before!r} view; evaluate "
                              f"--donor-view={donor_view} into another --out.")
         donor_view = donor_view or before
     wanted = evals_for(donor_view)
-    if result_file.is_file() and set(json.loads(result_file.read_text())["evals"]) >= set(wanted):
+    if done is not None and set(done["evals"]) >= set(wanted):
         print(f"[{task} / {mode_name} / seed {seed}] done before, kept", flush=True)
-        return json.loads(result_file.read_text())
+        return done
     print(f"[{task} / {mode_name} / seed {seed}] {mode.note}", flush=True)
     folder.mkdir(parents=True, exist_ok=True)
     if mode.cue_visible or data is None:

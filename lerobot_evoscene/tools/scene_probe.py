@@ -126,6 +126,12 @@ def collect_scene_states(conditions: dict[str, tuple], preprocessor, dataset, fr
                 items = [{key: v for key, v in dataset[f].items()
                           if key.startswith("observation.") or key in ("task", "index")} for f in frames]
                 batch = preprocessor(default_collate(items))
+
+                def keep(key: str, s_p: torch.Tensor) -> None:  # rows whose episode has ended give nothing
+                    for row, r in enumerate(rows):
+                        if k < len(r):
+                            out.setdefault(key, {})[r[k]] = s_p[row].float().flatten().numpy()
+
                 for name, (pol, carry) in conditions.items():
                     if carry and donor_view:
                         inp = pol._inputs(batch, training=False)
@@ -133,10 +139,8 @@ def collect_scene_states(conditions: dict[str, tuple], preprocessor, dataset, fr
                         own = pol.model.first_chunk_prior(len(frames)) if own is None else own
                         replaced = with_donor_view(inp.images, pol.image_keys, donor_view)
                         for tag, prior in (("own_view_replaced", own), ("donor_view_replaced", donor_prior(own))):
-                            s_p = pol.model.encode_prefix(replaced, inp.lang_tokens, inp.lang_mask, prior).s_p
-                            for row, r in enumerate(rows):
-                                if k < len(r):
-                                    out.setdefault(f"{name}/{tag}", {})[r[k]] = s_p[row].float().flatten().numpy()
+                            keep(f"{name}/{tag}",
+                                 pol.model.encode_prefix(replaced, inp.lang_tokens, inp.lang_mask, prior).s_p)
                     if carry:  # the deployed chunk: its prefix's s_p, and the prior advanced past it
                         pol.predict_action_chunk(batch, executed_steps=n[name])
                         s_p = pol.last_chunk_info["s_p"]
@@ -144,9 +148,7 @@ def collect_scene_states(conditions: dict[str, tuple], preprocessor, dataset, fr
                         inp = pol._inputs(batch, training=False)
                         prior = pol.model.first_chunk_prior(len(frames))
                         s_p = pol.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior).s_p
-                    for row, r in enumerate(rows):
-                        if k < len(r):
-                            out[name][r[k]] = s_p[row].float().flatten().numpy()
+                    keep(name, s_p)
     finally:
         for name, (pol, _) in conditions.items():
             pol.config.prior_mode = modes[name]
