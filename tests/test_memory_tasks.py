@@ -88,9 +88,20 @@ def test_privileged_teacher_depth_sees_under_the_cover_and_the_cameras_do_not():
     env.reset(seed=1)
     task = env.task_obj
     obs = hold(env, task.cue_steps)  # the cover has dropped
-    rc = project(env, "head", [*task.goal_xy, TABLE_TOP_Z])
-    seen, full = env.teacher_frame()["head"]["depth"][rc], env.teacher_frame(privileged=True)["head"]["depth"][rc]
-    assert full > seen + 0.02  # the marker on the table lies deeper than the cover's top
+    rc = project(env, "head", [*task.goal_xy, TABLE_TOP_Z + 2 * task.puck_half_height])  # the puck's top
+
+    def depths():
+        return env.teacher_frame()["head"]["depth"][rc], env.teacher_frame(privileged=True)["head"]["depth"][rc]
+
+    seen, full = depths()
+    assert full > seen + 0.005  # the puck's top lies under the cover's top
+    env.scene.set_marker_xy("goal", task.goal_xy + 0.5)  # the puck taken away: bare table where it stood
+    env.scene.forward()
+    seen_without, full_without = depths()
+    assert full_without > full + 0.02  # the privileged depth shows the puck (3 cm above the table) ...
+    assert seen_without == seen  # ... the cameras' depth does not
+    env.scene.set_marker_xy("goal", task.goal_xy)
+    env.scene.forward()
     assert looks_like(pixel(obs, rc, "head"), OCCLUDER_RGBA)
     assert looks_like(pixel(hold(env, 1), rc, "head"), OCCLUDER_RGBA)
     env.reset(seed=1)  # before the cover drops there is nothing to remove: both depths agree

@@ -67,11 +67,13 @@ class Block:
 
 @dataclass(frozen=True)
 class Marker:
-    """A flat disc on the table with no collision: a visible goal location."""
+    """A disc on the table with no collision: a visible goal location. Flat by default; a raised one (a puck)
+    also shows in depth, so geometric teachers see where it lies."""
 
     name: str
     rgba: tuple[float, float, float, float]
     radius: float = 0.04
+    half_height: float = 0.0005
 
 
 @dataclass(frozen=True)
@@ -134,8 +136,8 @@ def scene_xml(spec: SceneSpec) -> str:
         )
     for m in spec.markers:
         bodies.append(
-            f'<body name="{m.name}" pos="1.3 0.75 {TABLE_TOP_Z + 0.0005}">'
-            f'<geom name="{m.name}" type="cylinder" size="{m.radius} 0.0005" contype="0" conaffinity="0" '
+            f'<body name="{m.name}" pos="1.3 0.75 {TABLE_TOP_Z + m.half_height}">'
+            f'<geom name="{m.name}" type="cylinder" size="{m.radius} {m.half_height:g}" contype="0" conaffinity="0" '
             f'rgba="{_fmt(m.rgba)}"/></body>'
         )
     for lamp in spec.lamps:

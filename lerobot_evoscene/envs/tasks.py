@@ -403,8 +403,8 @@ class RememberSideTask(MemoryTask):
 
 
 class OccludedReachTask(MemoryTask):
-    """A marker lies in view during the cue; then a wide cover drops over it and the arm touches the cover
-    above the marker. The marker is still there, unseen: the cover shows only that it lies somewhere under
+    """A marker (a low puck) lies in view during the cue; then a wide cover drops over it and the arm touches
+    the cover above the marker. The marker is still there, unseen: the cover shows only that it lies somewhere under
     its 22 cm top (within 7 cm of the cover's centre).
 
     Touching the cover anywhere ends the episode. Chance: a policy that touches one fixed point succeeds
@@ -418,11 +418,14 @@ class OccludedReachTask(MemoryTask):
     cover_jitter = Ranges(0.0, 0.03)
     marker_range = 0.07  # the marker's offset from the cover centre, per axis, in both settings
     touch_height = TABLE_TOP_Z + 2 * OCCLUDER_HALF[2] + 0.02  # fingers just above the cover's top
+    # A raised marker (a puck 3 cm tall, inside the 4 cm cover): a flat disc is invisible to depth, so the
+    # privileged teacher (depth without the cover) would carry nothing of where it lies.
+    puck_half_height = 0.75 * OCCLUDER_HALF[2]
 
     def scene_spec(self):
         from lerobot_evoscene.envs.fetch_scene import Marker, SceneSpec
 
-        return SceneSpec(markers=(Marker("goal", GREEN, 0.025),)).with_occluder()
+        return SceneSpec(markers=(Marker("goal", GREEN, 0.025, self.puck_half_height),)).with_occluder()
 
     def reset(self, scene, rng, randomized):
         self.draw_timeline(rng, randomized)
