@@ -27,34 +27,30 @@ import torch
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
-def scene_features(frame: dict, grid: int) -> torch.Tensor:
-    """(V, T, C) sim-geometry 3D features of one teacher frame, views in order."""
-    from lerobot_evoscene.teachers.sim_geometry import point_map_features
+def scene_targets(teacher, env, privileged: bool) -> torch.Tensor:
+    """(V, T, C): the sim-geometry teacher's 3D targets of the env's current frame, as training computes them
+    from a recording (the recorder's teacher columns, then the teacher itself)."""
+    from lerobot_evoscene.data.keys import VIEWS
+    from lerobot_evoscene.data.record_suite import teacher_frame
 
-    return torch.stack([point_map_features(torch.from_numpy(f["depth"])[None], torch.from_numpy(f["intrinsics"])[None],
-                                           torch.from_numpy(f["extrinsics"])[None], grid)[0]
-                        for f in frame.values()])
-
-
-def layer_normed(x: np.ndarray) -> np.ndarray:
-    """Per-token LayerNorm over the feature axis, as L_pred compares targets (supervision.layer_norm_l1)."""
-    return (x - x.mean(-1, keepdims=True)) / (x.std(-1, keepdims=True) + 1e-6)
+    columns = {k: torch.from_numpy(v)[None] for k, v in teacher_frame(env.teacher_frame(privileged=privileged)).items()}
+    return teacher.features(columns, [f"observation.images.{v}" for v in VIEWS])["scene"][0]
 
 
 def decision_features(half_height: float, episodes: int, seed: int) -> dict[str, np.ndarray]:
     from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
     from lerobot_evoscene.envs.tasks import OccludedReachTask
-    from lerobot_evoscene.teachers.base import TeacherGrid
     from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
+    from lerobot_evoscene.teachers.base import TeacherGrid, make_teacher
 
-    grid = TeacherGrid.from_config(EvoSceneConfig()).scene_grid
+    teacher = make_teacher("sim_geometry", TeacherGrid.from_config(EvoSceneConfig()))
     default = OccludedReachTask.puck_half_height
     OccludedReachTask.puck_half_height = half_height  # the scene is built from it in the env's constructor
     try:
         env = EvoSceneFetchEnv(task="occluded_reach", randomized=True)
     finally:
         OccludedReachTask.puck_half_height = default
-    feats: dict[str, list[np.ndarray]] = {"cameras": [], "privileged": [], "privileged_without_marker": []}
+    feats: dict[str, list[torch.Tensor]] = {"cameras": [], "privileged": [], "privileged_without_marker": []}
     goals = []
     for s in range(seed, seed + episodes):
         env.reset(seed=s)
@@ -62,44 +58,36 @@ def decision_features(half_height: float, episodes: int, seed: int) -> dict[str,
         for _ in range(task.decision_step):
             env.step(np.zeros(env.action_space.shape, dtype=np.float32))
         for kind in ("cameras", "privileged"):
-            feats[kind].append(scene_features(env.teacher_frame(privileged=kind == "privileged"), grid).numpy())
+            feats[kind].append(scene_targets(teacher, env, privileged=kind == "privileged"))
         env.scene.set_marker_xy("goal", task.goal_xy + 0.5)  # taken away: what the marker alone adds
         env.scene.forward()
-        feats["privileged_without_marker"].append(scene_features(env.teacher_frame(privileged=True), grid).numpy())
+        feats["privileged_without_marker"].append(scene_targets(teacher, env, privileged=True))
         env.scene.set_marker_xy("goal", task.goal_xy)
         goals.append(task.goal_xy - task.cover_xy)
     env.close()
-    return {"goal": np.array(goals), **{k: np.array(v) for k, v in feats.items()}}
+    return {"goal": torch.from_numpy(np.array(goals)), **{k: torch.stack(v) for k, v in feats.items()}}
 
 
-def marker_effect(d: dict[str, np.ndarray]) -> tuple[float, float]:
-    """How much the covered marker moves the privileged layer-normed target: the mean |difference| per target
-    value over every token of every view, and in the token it moves most (per episode, averaged)."""
-    diff = np.abs(layer_normed(d["privileged"]) - layer_normed(d["privileged_without_marker"]))  # (N, V, T, C)
-    per_token = diff.mean(-1).reshape(len(diff), -1)
-    return float(per_token.mean()), float(per_token.max(1).mean())
+def marker_effect(d: dict[str, torch.Tensor]) -> tuple[float, float]:
+    """How much the covered marker moves the privileged target under L_pred's per-token LayerNorm: the mean
+    |difference| per target value over every token of every view, and in the token it moves most (per
+    episode, averaged)."""
+    from lerobot_evoscene.model.scene_prefix import standardize
+
+    diff = (standardize(d["privileged"]) - standardize(d["privileged_without_marker"])).abs()  # (N, V, T, C)
+    per_token = diff.mean(-1).flatten(1)
+    return float(per_token.mean()), float(per_token.max(1).values.mean())
 
 
-def ridge_probe_error_cm(x: np.ndarray, y: np.ndarray, train_frac: float = 0.75) -> tuple[float, float]:
-    """Held-out mean Euclidean error (cm) of a ridge probe x -> y, its penalty picked on a split of the train
-    part; and the error of predicting the train mean."""
-    n = len(x)
-    cut = int(n * train_frac)
-    mu, sd = x[:cut].mean(0), x[:cut].std(0) + 1e-8
-    z = (x - mu) / sd
+def probe_error_cm(x: np.ndarray, y: np.ndarray, train_frac: float = 0.75) -> tuple[float, float]:
+    """Held-out mean Euclidean error (cm) of scene_probe's ridge probe x -> y (one sample per episode, its
+    strength picked on held-out training episodes), and the error of predicting the training mean."""
+    from lerobot_evoscene.tools.scene_probe import fit_probe
 
-    def fit(zt, yt, alpha):
-        a = zt.T @ zt + alpha * np.eye(zt.shape[1])
-        return np.linalg.solve(a, zt.T @ (yt - yt.mean(0))), yt.mean(0)
-
-    def err(w, b, zs, ys):
-        return float(np.linalg.norm(zs @ w + b - ys, axis=1).mean() * 100)
-
-    inner = int(cut * 0.75)
-    alphas = [10.0**k for k in range(-2, 6)]
-    best = min(alphas, key=lambda a: err(*fit(z[:inner], y[:inner], a), z[inner:cut], y[inner:cut]))
-    w, b = fit(z[:cut], y[:cut], best)
-    return err(w, b, z[cut:], y[cut:]), float(np.linalg.norm(y[cut:] - y[:cut].mean(0), axis=1).mean() * 100)
+    cut = int(len(x) * train_frac)
+    probe = fit_probe(x[:cut], y[:cut], groups=np.arange(cut))
+    error = np.linalg.norm(probe.predict(x[cut:]) - y[cut:], axis=1).mean()
+    return float(error * 100), float(np.linalg.norm(y[cut:] - y[:cut].mean(0), axis=1).mean() * 100)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -117,7 +105,7 @@ def main(argv: list[str] | None = None) -> None:
         t0 = time.time()
         d = decision_features(h, a.episodes, a.seed)
         for kind in ("cameras", "privileged"):
-            e, base = ridge_probe_error_cm(d[kind].reshape(len(d[kind]), -1), d["goal"])
+            e, base = probe_error_cm(d[kind].flatten(1).double().numpy(), d["goal"].numpy())
             effect = "%.4f, %.3f" % marker_effect(d) if kind == "privileged" else "0 (hidden)"
             print(f"| {h:g} m | {kind} | {e:.2f} | {base:.2f} | {effect} |")
         print(f"(rendered in {time.time() - t0:.0f} s)", file=sys.stderr)
