@@ -167,12 +167,12 @@ class EvoScenePolicy(PreTrainedPolicy):
         return u, a_noise, z_noise, shift, offsets
 
     def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False,
-                action_guidance=None, with_prefix: bool = False):
+                action_guidance=None, with_prefix: bool = False, prefix=None):
         b, device = inp.batch_size, inp.state.device
         a_noise, z_noise = noise if noise is not None else self._noise(b, device)
         actions, scene, prefix = self.model.sample(
             inp.images, inp.lang_tokens, inp.lang_mask, prior, inp.state, a_noise, z_noise,
-            recompute_prefix=recompute_prefix, action_guidance=action_guidance,
+            recompute_prefix=recompute_prefix, action_guidance=action_guidance, prefix=prefix,
         )
         return (actions, scene, prefix) if with_prefix else (actions, scene)
 
@@ -209,18 +209,27 @@ class EvoScenePolicy(PreTrainedPolicy):
         `config.rtc_config` set, `prev_chunk_left_over` and `inference_delay` also guide the actions (LeRobot's
         RTCProcessor, inside the joint Euler loop; the scene tokens are not guided). `reset()` starts over.
         """
-        inp = self._inputs(batch, training=False)
         guidance = self._rtc_guidance(prev_chunk_left_over, inference_delay, execution_horizon)
+        return self._plan(self._inputs(batch, training=False), noise, executed_steps, prev_chunk_left_over, guidance)
+
+    def _plan(self, inp: ModelInputs, noise=None, executed_steps: int | None = None,
+              prev_chunk_left_over: Tensor | None = None, guidance=None, checked_prefix=None) -> Tensor:
+        """predict_action_chunk on parsed inputs. `checked_prefix`: re-planning's check already encoded this
+        observation over the prior the chunk starts from (the scene predicted for this step), so the chunk
+        reuses it rather than running the VLM prefix a second time."""
         ticket = self._scene_state.begin(inp.batch_size, executed_steps, prev_chunk_left_over)
         recurrent = self.config.prior_mode == "recurrent"
         prior = ticket.prior if recurrent and ticket.prior is not None else \
             self.model.first_chunk_prior(inp.batch_size)
         if self.config.donor_view:
             inp.images = with_donor_view(inp.images, self.image_keys, self.config.donor_view)
+            checked_prefix = None  # the check saw the true views
         if self.config.prior_source == "donor" and ticket.prior is not None:
             prior = donor_prior(prior)
+            checked_prefix = None  # and the own prior
         noise = noise if noise is not None else self._noise(inp.batch_size, inp.state.device)
-        actions, scene, prefix = self._sample(inp, prior, noise, action_guidance=guidance, with_prefix=True)
+        actions, scene, prefix = self._sample(inp, prior, noise, action_guidance=guidance, with_prefix=True,
+                                              prefix=checked_prefix)
         self._scene_state.commit(ticket, scene if recurrent else None, actions,
                                  self._rescene(prefix, inp.state, noise[1]) if recurrent else None)
         carried = recurrent and ticket.prior is not None
@@ -248,34 +257,35 @@ class EvoScenePolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise=None, **kwargs) -> Tensor:
-        replan = self._queue and self._replanner.due() and self._observation_disagrees(batch)
-        if not self._queue or replan:
+        inp = self._inputs(batch, training=False)
+        checked = self._observation_disagrees(inp) if self._queue and self._replanner.due() else None
+        if not self._queue or checked is not None:
             # The queue ran dry (n_action_steps actions ran), or re-planning cut it after `executed` of them.
-            executed = self._replanner.executed if replan else self.config.n_action_steps
+            executed = self._replanner.executed if checked is not None else self.config.n_action_steps
             self._queue.clear()
-            actions = self.predict_action_chunk(batch, noise=noise, executed_steps=executed)
+            actions = self._plan(inp, noise=noise, executed_steps=executed, checked_prefix=checked)
             self._queue.extend(actions[:, : self.config.n_action_steps].transpose(0, 1))
             self._replanner.planned()
         else:
-            self._scene_state.check_batch_size(self._inputs(batch, training=False).batch_size)
+            self._scene_state.check_batch_size(inp.batch_size)
         self._replanner.popped()
         return self._queue.popleft()
 
-    def _observation_disagrees(self, batch: dict[str, Tensor]) -> bool:
+    def _observation_disagrees(self, inp: ModelInputs):
         """Early re-planning's check (lerobot_evoscene/replanning.py): the observation corrects the scene the
-        running chunk predicted for this step; True when it moved it past `replan_mismatch`."""
+        running chunk predicted for this step. When it moved it past `replan_mismatch`, the prefix it encoded
+        (the new chunk's own, since that chunk starts from this predicted scene); else None."""
         if self.config.prior_mode != "recurrent":
-            return False
+            return None
         predicted = self._scene_state.peek_prior(self._replanner.executed)
         if predicted is None:
-            return False
-        inp = self._inputs(batch, training=False)
-        s_p = self.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, predicted).s_p
-        if not self._replanner.should_replan(s_p, predicted):
-            return False
+            return None
+        prefix = self.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, predicted)
+        if not self._replanner.should_replan(prefix.s_p, predicted):
+            return None
         logger.info("re-planning after %d of %d actions: prior mismatch %.3f > %.3f", self._replanner.executed,
                     self.config.n_action_steps, float(self._replanner.last_mismatch.max()), self._replanner.threshold)
-        return True
+        return prefix
 
     # --- training ----------------------------------------------------------------------------------
     def _frame_keys(self, batch: dict | None, b: int) -> tuple[Tensor, Tensor]:
@@ -289,11 +299,13 @@ class EvoScenePolicy(PreTrainedPolicy):
             )
         return index.reshape(-1), episode.reshape(-1)
 
-    def _training_prior(self, inp: ModelInputs, batch: dict | None = None) -> tuple[Tensor, dict]:
+    def _training_prior(self, inp: ModelInputs, batch: dict | None = None,
+                        frame_keys: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, dict]:
+        """The prior a training chunk starts from; `frame_keys`: the stored mode's (index, episode), if read."""
         b = inp.batch_size
         cold = self.model.first_chunk_prior(b)
         if self.config.train_prior_mode == "stored":
-            index, episode = self._frame_keys(batch, b)
+            index, episode = frame_keys if frame_keys is not None else self._frame_keys(batch, b)
             prior, hit = self._prior_store.lookup(index, episode, self.config.warm_prior_period, cold)
             return prior, {"stored_prior": hit.float().mean().item()}
         if self.config.train_prior_mode != "warm" or inp.prev_images is None:
@@ -315,12 +327,14 @@ class EvoScenePolicy(PreTrainedPolicy):
             per_sample, logs = unrolled_loss(self, batch)
         else:
             inp = self._inputs(batch, training=True)
-            prior, prior_logs = self._training_prior(inp, batch)
+            stored = self.config.train_prior_mode == "stored"
+            keys = self._frame_keys(batch, inp.batch_size) if stored else None
+            prior, prior_logs = self._training_prior(inp, batch, keys)
             per_sample, logs, _, z0 = self.chunk_loss(batch, inp, prior)
             logs.update(prior_logs)
-            if self.config.train_prior_mode == "stored" and self.training:
+            if stored and self.training:
                 # What this chunk hands on after P actions: its scene target at that key frame.
-                self._prior_store.write(*self._frame_keys(batch, inp.batch_size), z0[:, self.handed_on_key_frame])
+                self._prior_store.write(*keys, z0[:, self.handed_on_key_frame])
         logs["loss"] = per_sample.mean().item()
         if reduction == "none":
             return per_sample, logs

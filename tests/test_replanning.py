@@ -17,17 +17,17 @@ def rollout(threshold: float, prior_mode: str = "recurrent", steps: int = 2 * ST
     p = EvoScenePolicy(tiny_config(replan_mismatch=threshold, prior_mode=prior_mode))
     p.eval()
     prefixes, chunks = [], []
-    encode, predict = p.model.encode_prefix, p.predict_action_chunk
+    encode, plan = p.model.encode_prefix, p._plan
 
     def counting_encode(*a, **k):
         prefixes.append(len(chunks))
         return encode(*a, **k)
 
-    def counting_predict(*a, **k):
+    def counting_plan(*a, **k):
         chunks.append(k.get("executed_steps"))
-        return predict(*a, **k)
+        return plan(*a, **k)
 
-    p.model.encode_prefix, p.predict_action_chunk = counting_encode, counting_predict
+    p.model.encode_prefix, p._plan = counting_encode, counting_plan
     actions = [p.select_action(make_batch(p.config, b=2, seed=t, with_actions=False), noise=fixed_noise(p, 2))
                for t in range(steps)]
     return p, torch.stack(actions), prefixes, chunks
@@ -49,9 +49,12 @@ def test_an_agreeing_observation_keeps_the_chunk():
 
 
 def test_a_disagreeing_observation_replans_from_the_scene_predicted_for_that_step():
-    p, low, _, chunks = rollout(1e-12, steps=7)
+    p, low, prefixes, chunks = rollout(1e-12, steps=7)
     # The first chunk at step 0, then every check re-plans: after 3 of its actions, and 3 into the new chunk.
     assert chunks == [STEPS, 3, 3] and p._replanner.replans == 2
+    # A re-planned chunk starts from the scene its check corrected, so it reuses the check's prefix pass:
+    # three chunks, three prefix passes (the first chunk's, and one per check).
+    assert len(prefixes) == 3
     assert p.last_chunk_info["executed_steps"] == 3
     _, off, _, _ = rollout(0.0, steps=7)
     torch.testing.assert_close(low[:3], off[:3])
@@ -63,3 +66,17 @@ def test_cold_prior_never_checks_and_bad_thresholds_are_refused():
     assert len(chunks) == 2 and len(prefixes) == 2 and p._replanner.checks == 0
     with pytest.raises(EvoSceneConfigError, match="replan_mismatch"):
         tiny_config(replan_mismatch=-1.0)
+
+
+def test_a_replanned_chunk_is_the_chunk_a_fresh_call_would_plan():
+    """Reusing the check's prefix changes the cost, not the chunk: the same actions as predict_action_chunk
+    called afresh after the same 3 executed actions."""
+    _, low, _, _ = rollout(1e-12, steps=4)
+    torch.manual_seed(0)
+    p = EvoScenePolicy(tiny_config(replan_mismatch=1e-12))
+    p.eval()
+    for t in range(3):  # no check is due before the 4th action
+        p.select_action(make_batch(p.config, b=2, seed=t, with_actions=False), noise=fixed_noise(p, 2))
+    fresh = p.predict_action_chunk(make_batch(p.config, b=2, seed=3, with_actions=False), noise=fixed_noise(p, 2),
+                                   executed_steps=3)
+    torch.testing.assert_close(low[3], fresh[:, 0])

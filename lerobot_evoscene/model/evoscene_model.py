@@ -198,13 +198,16 @@ class EvoSceneModel(nn.Module):
 
     # --- sampling ----------------------------------------------------------------------------------
     def sample(self, images, lang_tokens, lang_mask, prior, state, action_noise, scene_noise,
-               recompute_prefix: bool = False, action_guidance=None) -> tuple[torch.Tensor, torch.Tensor, PrefixOutput]:
+               recompute_prefix: bool = False, action_guidance=None,
+               prefix: PrefixOutput | None = None) -> tuple[torch.Tensor, torch.Tensor, PrefixOutput]:
         """Euler-integrate actions and scene tokens jointly from noise.
 
         The prefix runs once and its cache is reused by every step; `recompute_prefix=True` re-encodes it at
-        every step instead (a reference for tests, never used at deployment).
+        every step instead (a reference for tests, never used at deployment). `prefix`, when given, is these
+        inputs' prefix already encoded (re-planning's check), so it is not encoded again.
         """
-        prefix = self.encode_prefix(images, lang_tokens, lang_mask, prior)
+        if prefix is None:
+            prefix = self.encode_prefix(images, lang_tokens, lang_mask, prior)
 
         def velocity(a, z, tau):
             p = self.encode_prefix(images, lang_tokens, lang_mask, prior) if recompute_prefix else prefix
