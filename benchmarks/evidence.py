@@ -28,11 +28,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import statistics
-import subprocess
 import sys
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -40,12 +37,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
 from train_log import LOG  # noqa: E402
 
+from lerobot_evoscene.tools.lerobot_scripts import BIN, SCRIPT_ENV, run_side_by_side, run_timed, suite_eval_command  # noqa: E402,E501
 from lerobot_evoscene.tools.success_stats import sign_test_p  # noqa: E402
 
-BIN = Path(sys.executable).parent
 CONFIGS = REPO / "policy_configs"
-ENV = {"HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "WANDB_MODE": "disabled",
-       "OMP_WAIT_POLICY": "PASSIVE"}
 CHUNK, EXECUTED = 16, 4  # every row: 16-step chunks, 4 executed per call (episodes are 17-60 steps)
 
 
@@ -156,25 +151,13 @@ class Settings:
         return {k: c for name in self.evals if name != "donor" or row.carries_prior for k, c in sets[name].items()}
 
 
-def run(cmd: list, log: Path) -> float:
-    print("  $ " + " ".join(str(c) for c in cmd), flush=True)
-    t0 = time.time()
-    with open(log, "w") as f:
-        f.write("$ " + " ".join(str(c) for c in cmd) + "\n")
-        f.flush()
-        r = subprocess.run([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **ENV})
-    if r.returncode:
-        raise SystemExit(f"{cmd[0]} failed (exit {r.returncode}); see {log}:\n{log.read_text()[-3000:]}")
-    return time.time() - t0
-
-
 def record(s: Settings, name: str) -> Path:
     """The task's one recording (teacher data on: the heads of some rows need it), shared by every row."""
     cell = TASKS[name]
     root = s.out / "data" / name
     if not (root / "meta" / "info.json").is_file():
         root.parent.mkdir(parents=True, exist_ok=True)
-        run([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={root}", f"--repo-id=local/{name}",
+        run_timed([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={root}", f"--repo-id=local/{name}",
              f"--task={cell.task}", f"--episodes={s.episodes}", "--overwrite",
              *(["--randomized"] if cell.randomized else [])], s.out / "data" / f"{name}.log")
     return root
@@ -215,11 +198,8 @@ def prepare_teachers(row: Row, cmd_args: list, data: Path, name: str) -> None:
 
 
 def eval_command(s: Settings, cell: Cell, policy: Path, out: Path, dropout: float, extra: tuple[str, ...]) -> list:
-    return [BIN / "lerobot-eval", f"--policy.path={policy}", *extra, "--env.type=evoscene_fetch",
-            f"--env.task={cell.task}", f"--env.randomized={str(cell.randomized).lower()}",
-            f"--env.view_dropout={dropout}", f"--eval.n_episodes={s.eval_episodes}",
-            f"--eval.batch_size={min(10, s.eval_episodes)}", "--eval.use_async_envs=false", "--policy.device=cpu",
-            f"--seed={s.eval_seed}", f"--output_dir={out}"]
+    return suite_eval_command(policy, out, cell.task, cell.randomized, episodes=s.eval_episodes, seed=s.eval_seed,
+                              view_dropout=dropout, extra=extra)
 
 
 def checkpoint_params(ckpt: Path) -> int:
@@ -242,7 +222,7 @@ def train_once(s: Settings, row: Row, data: Path, name: str, seed: int, train_di
     args = train_args(s, row, data, name, seed, train_dir)
     prepare_teachers(row, args, data, name)
     log = train_dir.parent / "train.log"
-    wall = run([BIN / "lerobot-train", *args], log)
+    wall = run_timed([BIN / "lerobot-train", *args], log)
     windows = [(float(u), float(d)) for u, d in LOG.findall(log.read_text())][1:]
     info = {"train_wall_s": round(wall, 1), "command": "lerobot-train " + " ".join(str(a) for a in args),
             "updt_s": round(statistics.mean(u for u, _ in windows), 4) if windows else None,
@@ -261,7 +241,6 @@ def read_successes(eval_dir: Path) -> dict:
 
 def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
     from lerobot_evoscene.envs.tasks import make_task
-    from lerobot_evoscene.tools.demo import run_side_by_side
 
     cell, row = TASKS[name], ROWS[row_name]
     folder = s.out / name / row_name / f"seed{seed}"
@@ -287,7 +266,7 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
             for k, c in runs.items() if not (folder / f"eval_{k}" / "eval_info.json").is_file()}
     batches = list(todo.items())
     for i in range(0, len(batches), SIDE_BY_SIDE):
-        run_side_by_side(dict(batches[i:i + SIDE_BY_SIDE]), env=ENV)
+        run_side_by_side(dict(batches[i:i + SIDE_BY_SIDE]), env=SCRIPT_ENV)
     # Every evaluation this cell has had, including those of eval sets asked for by an earlier run.
     known = {k: c for conds in eval_sets(s.donor_view).values() for k, c in conds.items()}
     evals = {k: read_successes(folder / f"eval_{k}") for k in known

@@ -35,6 +35,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import evidence  # noqa: E402  the evidence runner's train, evaluate and statistics parts
 
+from lerobot_evoscene.tools.lerobot_scripts import SCRIPT_ENV, run_side_by_side, run_timed  # noqa: E402
+
 PRESET = "ablation_full.json"
 CUE_VISIBLE_EVENTS = "show:cue@cue"  # the task's hide fires first at that step, then the cue is shown again
 
@@ -101,7 +103,7 @@ def record(out: Path, task: str, episodes: int, msaa: int, cue_visible: bool, pr
         root.parent.mkdir(parents=True, exist_ok=True)
         events = [f"--events={CUE_VISIBLE_EVENTS}"] if cue_visible else []
         events += ["--privileged-teacher"] if privileged else []
-        evidence.run([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={root}",
+        run_timed([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={root}",
                       f"--repo-id=local/{task}", f"--task={task}", f"--episodes={episodes}", "--randomized",
                       f"--msaa-samples={msaa}", "--overwrite", *events], root.parent / f"{root.name}.log")
     return root
@@ -114,7 +116,6 @@ def checkpoint_of(out: Path, task: str, mode_name: str, seed: int) -> Path:
 def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: Path | None, msaa: int,
              privileged: bool = False, init_from: str | None = None, donor_view: str | None = None) -> dict:
     from lerobot_evoscene.envs.tasks import make_task
-    from lerobot_evoscene.tools.demo import run_side_by_side
 
     mode = MODES[mode_name]
     train_args = mode.train_args + ((f"--policy.bptt_chunks={decision_span(task)}",) if mode.spans_task else ())
@@ -160,7 +161,7 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
         todo[name] = (evidence.eval_command(s, cell, ckpt, folder / f"eval_{name}", dropout, (*always, *extra)),
                       folder / f"eval_{name}.log")
     if todo:
-        run_side_by_side(todo, env=evidence.ENV)
+        run_side_by_side(todo, env=SCRIPT_ENV)
     evals = {name: evidence.read_successes(folder / f"eval_{name}") for name in wanted}
     result = {"task": task, "mode": cell_name, "mode_note": mode.note + (f"; starts from the {init_from} "
                                                                          "checkpoint" if init_from else ""),

@@ -32,7 +32,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import evidence  # noqa: E402  lerobot-train / lerobot-eval runners shared by the benchmarks
+import evidence  # noqa: E402  the evidence runner's rows, training and statistics
+
+from lerobot_evoscene.tools.lerobot_scripts import SCRIPT_ENV, run_side_by_side  # noqa: E402
 
 VARIANTS = {
     "fixed": evidence.Row(preset="ablation_full.json", note="the paper's fixed key-frame offsets (2, 3, 4)"),
@@ -94,7 +96,6 @@ def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episo
 
 def main(argv: list[str] | None = None) -> None:
     from lerobot_evoscene.envs.tasks import make_task
-    from lerobot_evoscene.tools.demo import run_side_by_side
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, required=True, help="a recording of the task, teacher data included")
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     (out / "eval").mkdir(exist_ok=True)
     names = list(todo)
     for i in range(0, len(names), args.parallel_evals):
-        run_side_by_side({k: todo[k] for k in names[i:i + args.parallel_evals]}, env=evidence.ENV)
+        run_side_by_side({k: todo[k] for k in names[i:i + args.parallel_evals]}, env=SCRIPT_ENV)
     evals = {k: evidence.read_successes(out / "eval" / k) for k in runs}
 
     # In-process prior mismatch per (variant, interval).

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import evidence  # noqa: E402  subprocess runner and environment
+import evidence  # noqa: E402  the evidence runner's cells, eval commands and statistics
 
 REPLAN_LINE = "re-planning after"
 
@@ -71,7 +71,7 @@ def calibrate(checkpoint: Path, task: str, randomized: bool, msaa: int, conds: d
 
 
 def main(argv: list[str] | None = None) -> None:
-    from lerobot_evoscene.tools.demo import run_side_by_side
+    from lerobot_evoscene.tools.lerobot_scripts import run_side_by_side
     from lerobot_evoscene.tools.success_stats import wilson_interval
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -14,43 +14,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
-import time
 from pathlib import Path
 
+from lerobot_evoscene.tools.lerobot_scripts import BIN, SCRIPT_ENV, run_side_by_side, run_timed, suite_eval_command
+
 REPO = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
-ENV = {"HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "WANDB_MODE": "disabled",
-       "OMP_WAIT_POLICY": "PASSIVE"}
-
-
-def run(cmd: list, log: Path) -> float:
-    print("$ " + " ".join(str(c) for c in cmd), flush=True)
-    t0 = time.time()
-    with open(log, "w") as f:
-        r = subprocess.run([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **ENV})
-    if r.returncode:
-        raise SystemExit(f"{cmd[0]} failed (exit {r.returncode}); see {log}:\n{log.read_text()[-3000:]}")
-    return time.time() - t0
 
 
 def eval_command(args, policy: Path, out: Path, dropout: float) -> list:
-    return [BIN / "lerobot-eval", f"--policy.path={policy}", "--env.type=evoscene_fetch", f"--env.task={args.task}",
-            f"--env.randomized={str(args.randomized).lower()}", f"--env.view_dropout={dropout}",
-            f"--eval.n_episodes={args.eval_episodes}", "--eval.batch_size=10", "--eval.use_async_envs=false",
-            "--policy.device=cpu", f"--seed={args.eval_seed}", f"--output_dir={out}"]
+    return suite_eval_command(policy, out, args.task, args.randomized, episodes=args.eval_episodes,
+                              seed=args.eval_seed, view_dropout=dropout)
 
 
 def evaluate_all(args, runs: dict[str, tuple[Path, float]], out: Path) -> dict:
     """lerobot-eval of each (policy, view dropout), side by side (rendering-bound, one thread each)."""
-    from lerobot_evoscene.tools.demo import run_side_by_side
 
     todo = {name: (eval_command(args, policy, out / f"eval_{name}", dropout), out / f"eval_{name}.log")
             for name, (policy, dropout) in runs.items() if not (out / f"eval_{name}" / "eval_info.json").is_file()}
     if todo:
-        run_side_by_side(todo, env=ENV)
+        run_side_by_side(todo, env=SCRIPT_ENV)
     rates = {}
     for name in runs:
         per_ep = json.loads((out / f"eval_{name}" / "eval_info.json").read_text())["per_task"][0]["metrics"]
@@ -82,7 +65,7 @@ def main() -> None:
     repo_id = f"local/{args.task}"
     data = (args.data or out / "data").resolve()
     if not (data / "meta" / "info.json").is_file():
-        run([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={data}", f"--repo-id={repo_id}",
+        run_timed([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={data}", f"--repo-id={repo_id}",
              f"--task={args.task}", f"--episodes={args.episodes}", "--no-teacher",
              *(["--randomized"] if args.randomized else [])], out / "record.log")
 
@@ -90,7 +73,7 @@ def main() -> None:
     overrides = [f"--policy.n_action_steps={args.n_action_steps}", *args.policy_arg]
     timing = out / "train_wall_s.json"
     if not timing.is_file():
-        wall = run([BIN / "lerobot-train", f"--config_path={args.config}", f"--dataset.repo_id={repo_id}",
+        wall = run_timed([BIN / "lerobot-train", f"--config_path={args.config}", f"--dataset.repo_id={repo_id}",
                     f"--dataset.root={data}", f"--output_dir={train_dir}", f"--steps={args.steps}",
                     f"--batch_size={args.batch_size}", f"--save_freq={args.save_freq}", f"--seed={args.seed}",
                     *overrides], out / "train.log")
@@ -101,7 +84,7 @@ def main() -> None:
     for c in ckpts:
         f = out / f"sensitivity_{c.name}.json"
         if not f.is_file():
-            run([sys.executable, "-m", "lerobot_evoscene.tools.scene_sensitivity", f"--checkpoint={c / 'pretrained_model'}",
+            run_timed([sys.executable, "-m", "lerobot_evoscene.tools.scene_sensitivity", f"--checkpoint={c / 'pretrained_model'}",
                  f"--task={args.task}", *(["--randomized"] if args.randomized else []), f"--out={f}"],
                 out / f"sensitivity_{c.name}.log")
         sensitivity[int(c.name)] = json.loads(f.read_text())

@@ -13,36 +13,17 @@ import argparse
 import json
 import os
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
+from lerobot_evoscene.tools.lerobot_scripts import BIN, run_logged, run_side_by_side, suite_eval_command
+
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = REPO / "policy_configs" / "evoscene_tiny.json"
-BIN = Path(sys.executable).parent
 
 
 def banner(step: int, total: int, text: str) -> None:
     print(f"\n[{step}/{total}] {text}", flush=True)
-
-
-def run_logged(cmd: list, log: Path, env: dict | None = None) -> None:
-    """Run a LeRobot script, mirror its progress lines to the console, keep the full output in `log`."""
-    print("  $ " + " ".join(str(c) for c in cmd), flush=True)
-    with open(log, "w") as f:
-        f.write("$ " + " ".join(str(c) for c in cmd) + "\n")  # the log says what made it
-        proc = subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                env={**os.environ, **(env or {})}, bufsize=1)
-        for line in proc.stdout:
-            f.write(line)
-            noise = any(w in line for w in ("torchcodec", "libav", "FFmpeg", "OSError: "))
-            if not noise and (" step:" in line or "'pc_success'" in line or "Error" in line):
-                print("  " + line.rstrip()[-200:], flush=True)
-        proc.wait()
-    if proc.returncode != 0:
-        tail = log.read_text()[-3000:]
-        raise RuntimeError(f"{cmd[0]} failed (exit {proc.returncode}); full log: {log}\n{tail}")
 
 
 def policy_overrides(args) -> list[str]:
@@ -83,39 +64,9 @@ def save_untrained(args, data_root: Path, repo_id: str, dst: Path) -> Path:
 
 def eval_command(policy_path: Path, out: Path, args, view_dropout: float = 0.0) -> list:
     """lerobot-eval on the demo's task; view_dropout=1.0 blanks every camera at every step (a blind policy)."""
-    return [BIN / "lerobot-eval", f"--policy.path={policy_path}", "--env.type=evoscene_fetch",
-            f"--env.task={args.task}", f"--env.resolution={args.resolution}",
-            f"--env.randomized={str(args.randomized).lower()}", f"--env.view_dropout={view_dropout}",
-            f"--env.msaa_samples={args.msaa_samples}",
-            f"--eval.n_episodes={args.eval_episodes}", f"--eval.batch_size={min(args.eval_episodes, 10)}",
-            "--eval.use_async_envs=false", "--policy.device=cpu", f"--seed={args.eval_seed}", f"--output_dir={out}"]
-
-
-def run_side_by_side(jobs: dict[str, tuple[list, Path]], env: dict | None = None) -> None:
-    """Run LeRobot scripts as concurrent processes, one thread each, every output in its own log.
-
-    An evaluation here is bound by single-threaded MuJoCo rendering, so evaluations side by side use every
-    core where one after another leave all but one idle.
-    """
-    procs = {}
-    for name, (cmd, log) in jobs.items():
-        print(f"  [{name}] $ " + " ".join(str(c) for c in cmd), flush=True)
-        f = open(log, "w")
-        f.write("$ " + " ".join(str(c) for c in cmd) + "\n")
-        f.flush()
-        job_env = {**os.environ, **(env or {}), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-        procs[name] = (subprocess.Popen([str(c) for c in cmd], stdout=f, stderr=subprocess.STDOUT, env=job_env),
-                       f, log)
-    failed = []
-    for name, (proc, f, log) in procs.items():
-        proc.wait()
-        f.close()
-        if proc.returncode != 0:
-            failed.append(f"{name} (exit {proc.returncode}, full log {log}):\n{log.read_text()[-2000:]}")
-        else:
-            print(f"  [{name}] done", flush=True)
-    if failed:
-        raise RuntimeError("lerobot-eval failed for " + "\n".join(failed))
+    return suite_eval_command(policy_path, out, args.task, args.randomized, episodes=args.eval_episodes,
+                              seed=args.eval_seed, view_dropout=view_dropout,
+                              extra=(f"--env.resolution={args.resolution}", f"--env.msaa_samples={args.msaa_samples}"))
 
 
 def act_once(deploy: Path, args) -> list[float]:

@@ -44,6 +44,10 @@ def make_server_class():
     class EvoScenePolicyServer(policy_server.PolicyServer):
         """PolicyServer that resets EvoScene per episode and reports executed counts to it."""
 
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self._last_timestep = None  # the timestep of the observation the last chunk was planned from
+
         def _new_episode(self) -> None:
             self._last_timestep = None
             if self.policy is not None:
@@ -61,7 +65,7 @@ def make_server_class():
 
         def _get_action_chunk(self, observation):
             timestep = self.last_processed_obs.get_timestep()  # set by the caller just before this call
-            last = getattr(self, "_last_timestep", None)
+            last = self._last_timestep
             kwargs = {}
             if self.policy.config.type == "evoscene":
                 if last is not None and timestep <= last:

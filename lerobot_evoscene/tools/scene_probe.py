@@ -133,19 +133,18 @@ def collect_scene_states(conditions: dict[str, tuple], preprocessor, dataset, fr
                             out.setdefault(key, {})[r[k]] = s_p[row].float().flatten().numpy()
 
                 for name, (pol, carry) in conditions.items():
+                    inp = pol._inputs(batch, training=False)
                     if carry and donor_view:
-                        inp = pol._inputs(batch, training=False)
                         own = pol.scene_prior  # what this chunk starts from, before it is advanced
                         own = pol.model.first_chunk_prior(len(frames)) if own is None else own
                         replaced = with_donor_view(inp.images, pol.image_keys, donor_view)
                         for tag, prior in (("own_view_replaced", own), ("donor_view_replaced", donor_prior(own))):
                             keep(f"{name}/{tag}",
                                  pol.model.encode_prefix(replaced, inp.lang_tokens, inp.lang_mask, prior).s_p)
-                    if carry:  # the deployed chunk: its prefix's s_p, and the prior advanced past it
-                        pol.predict_action_chunk(batch, executed_steps=n[name])
+                    if carry:  # the deployed chunk (predict_action_chunk's): its prefix's s_p, and the prior advanced
+                        pol._plan(inp, executed_steps=n[name])
                         s_p = pol.last_chunk_info["s_p"]
                     else:
-                        inp = pol._inputs(batch, training=False)
                         prior = pol.model.first_chunk_prior(len(frames))
                         s_p = pol.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior).s_p
                     keep(name, s_p)
