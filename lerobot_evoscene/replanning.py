@@ -5,8 +5,9 @@ actions (j a key-frame offset inside the executed horizon) the policy can look a
 scene with the new observation, and measure how far the observation moved it (`prior_mismatch`, the same
 figure `last_chunk_info` reports). Above the threshold the rest of the queue is dropped and a new chunk is planned
 from this observation, starting from the scene at j. Below it the queue runs on, so an unsurprised policy keeps
-its chunk. The check costs one VLM prefix pass per key frame inside the executed horizon; a batch re-plans
-together when any row crosses the threshold (the action queue is shared by the rows).
+its chunk. The check costs one VLM prefix pass per key frame inside the executed horizon, and a re-planned
+chunk reuses it (it starts from the very scene the check corrected); a batch re-plans together when any row
+crosses the threshold (the action queue is shared by the rows).
 """
 
 from __future__ import annotations
