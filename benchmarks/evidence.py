@@ -158,8 +158,8 @@ def record(s: Settings, name: str) -> Path:
     if not (root / "meta" / "info.json").is_file():
         root.parent.mkdir(parents=True, exist_ok=True)
         run_timed([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={root}", f"--repo-id=local/{name}",
-             f"--task={cell.task}", f"--episodes={s.episodes}", "--overwrite",
-             *(["--randomized"] if cell.randomized else [])], s.out / "data" / f"{name}.log")
+                   f"--task={cell.task}", f"--episodes={s.episodes}", "--overwrite",
+                   *(["--randomized"] if cell.randomized else [])], s.out / "data" / f"{name}.log")
     return root
 
 

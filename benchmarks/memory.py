@@ -104,8 +104,8 @@ def record(out: Path, task: str, episodes: int, msaa: int, cue_visible: bool, pr
         events = [f"--events={CUE_VISIBLE_EVENTS}"] if cue_visible else []
         events += ["--privileged-teacher"] if privileged else []
         run_timed([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={root}",
-                      f"--repo-id=local/{task}", f"--task={task}", f"--episodes={episodes}", "--randomized",
-                      f"--msaa-samples={msaa}", "--overwrite", *events], root.parent / f"{root.name}.log")
+                   f"--repo-id=local/{task}", f"--task={task}", f"--episodes={episodes}", "--randomized",
+                   f"--msaa-samples={msaa}", "--overwrite", *events], root.parent / f"{root.name}.log")
     return root
 
 

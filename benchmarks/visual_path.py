@@ -66,17 +66,17 @@ def main() -> None:
     data = (args.data or out / "data").resolve()
     if not (data / "meta" / "info.json").is_file():
         run_timed([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={data}", f"--repo-id={repo_id}",
-             f"--task={args.task}", f"--episodes={args.episodes}", "--no-teacher",
-             *(["--randomized"] if args.randomized else [])], out / "record.log")
+                   f"--task={args.task}", f"--episodes={args.episodes}", "--no-teacher",
+                   *(["--randomized"] if args.randomized else [])], out / "record.log")
 
     train_dir = out / "train"
     overrides = [f"--policy.n_action_steps={args.n_action_steps}", *args.policy_arg]
     timing = out / "train_wall_s.json"
     if not timing.is_file():
         wall = run_timed([BIN / "lerobot-train", f"--config_path={args.config}", f"--dataset.repo_id={repo_id}",
-                    f"--dataset.root={data}", f"--output_dir={train_dir}", f"--steps={args.steps}",
-                    f"--batch_size={args.batch_size}", f"--save_freq={args.save_freq}", f"--seed={args.seed}",
-                    *overrides], out / "train.log")
+                          f"--dataset.root={data}", f"--output_dir={train_dir}", f"--steps={args.steps}",
+                          f"--batch_size={args.batch_size}", f"--save_freq={args.save_freq}", f"--seed={args.seed}",
+                          *overrides], out / "train.log")
         timing.write_text(json.dumps({"train_wall_s": round(wall, 1)}))
     ckpts = sorted((p for p in (train_dir / "checkpoints").iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
 
@@ -85,8 +85,8 @@ def main() -> None:
         f = out / f"sensitivity_{c.name}.json"
         if not f.is_file():
             run_timed([sys.executable, "-m", "lerobot_evoscene.tools.scene_sensitivity", f"--checkpoint={c / 'pretrained_model'}",
-                 f"--task={args.task}", *(["--randomized"] if args.randomized else []), f"--out={f}"],
-                out / f"sensitivity_{c.name}.log")
+                       f"--task={args.task}", *(["--randomized"] if args.randomized else []), f"--out={f}"],
+                      out / f"sensitivity_{c.name}.log")
         sensitivity[int(c.name)] = json.loads(f.read_text())
 
     last = ckpts[-1] / "pretrained_model"

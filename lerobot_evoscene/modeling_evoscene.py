@@ -258,7 +258,7 @@ class EvoScenePolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], noise=None, **kwargs) -> Tensor:
         inp = self._inputs(batch, training=False)
-        checked = self._observation_disagrees(inp) if self._queue and self._replanner.due() else None
+        checked = self._check_observation(inp) if self._queue and self._replanner.due() else None
         if not self._queue or checked is not None:
             # The queue ran dry (n_action_steps actions ran), or re-planning cut it after `executed` of them.
             executed = self._replanner.executed if checked is not None else self.config.n_action_steps
@@ -271,7 +271,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         self._replanner.popped()
         return self._queue.popleft()
 
-    def _observation_disagrees(self, inp: ModelInputs):
+    def _check_observation(self, inp: ModelInputs):
         """Early re-planning's check (lerobot_evoscene/replanning.py): the observation corrects the scene the
         running chunk predicted for this step. When it moved it past `replan_mismatch`, the prefix it encoded
         (the new chunk's own, since that chunk starts from this predicted scene); else None."""
