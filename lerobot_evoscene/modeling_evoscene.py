@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextvars
+import dataclasses
 import logging
 from collections import deque
 from pathlib import Path
@@ -222,7 +223,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         prior = ticket.prior if recurrent and ticket.prior is not None else \
             self.model.first_chunk_prior(inp.batch_size)
         if self.config.donor_view:
-            inp.images = with_donor_view(inp.images, self.image_keys, self.config.donor_view)
+            # A copy, so the caller's parsed inputs keep the true views.
+            inp = dataclasses.replace(inp, images=with_donor_view(inp.images, self.image_keys, self.config.donor_view))
             checked_prefix = None  # the check saw the true views
         if self.config.prior_source == "donor" and ticket.prior is not None:
             prior = donor_prior(prior)
