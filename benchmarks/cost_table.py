@@ -31,6 +31,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
 from evidence import CHUNK, EXECUTED, ROWS  # noqa: E402
 
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
+
 VIEWS = ("head", "wrist", "external")
 RES, STATE, ACTION, BATCH = 96, 10, 4, 8
 POLICY_ROWS = ("evoscene", "evoscene_no_prefix", "act", "diffusion")
@@ -188,8 +190,7 @@ def main(argv: list[str] | None = None) -> None:
               f"{r['train_ckpt_mib']:.1f} / {r['deploy_ckpt_mib']:.1f} MiB | "
               f"{r['peak_rss_mib_inference']:.0f} / {r['peak_rss_mib_training']:.0f} MiB |")
     if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(a.out, result)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 from train_log import LOG  # noqa: E402
 
 from lerobot_evoscene.tools.lerobot_scripts import BIN, SCRIPT_ENV, run_side_by_side, run_timed, suite_eval_command  # noqa: E402,E501
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 from lerobot_evoscene.tools.success_stats import sign_test_p  # noqa: E402
 
 CONFIGS = REPO / "policy_configs"
@@ -276,7 +277,7 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
               "episodes_recorded": s.episodes, "eval_seed": s.eval_seed, "chance": make_task(cell.task).chance,
               "trained_by": trained_by, "eval_args": list(row.eval_args), "donor_view": s.donor_view,
               "conditions": {k: asdict(known[k]) for k in evals}, "train": train, "eval": evals}
-    result_file.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(result_file, result)
     print(f"  trained {evals['trained']['pc_success']:.0f}%  every view dropped {evals['blind']['pc_success']:.0f}%"
           f"  ({evals['trained']['n']} episodes; training {train['train_wall_s'] / 60:.1f} min)", flush=True)
     return result
@@ -345,7 +346,7 @@ def report(out: Path, baseline: str = "baseline") -> dict:
         rows.append(entry)
     result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows
                                                           if not ROWS[r["row"]].eval_of), 1)}
-    (out / "report.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json(out / "report.json", result)
     print("| task | row | seed | success (95% Wilson) | every view dropped | chance | vs baseline (won/lost, p) "
           "| training | step |")
     print("|---|---|---|---|---|---|---|---|---|")

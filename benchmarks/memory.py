@@ -36,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import evidence  # noqa: E402  the evidence runner's train, evaluate and statistics parts
 
 from lerobot_evoscene.tools.lerobot_scripts import SCRIPT_ENV, run_side_by_side, run_timed  # noqa: E402
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 PRESET = "ablation_full.json"
 CUE_VISIBLE_EVENTS = "show:cue@cue"  # the task's hide fires first at that step, then the cue is shown again
@@ -169,7 +170,7 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
               "seed": seed, "steps": s.steps, "batch_size": s.batch_size, "data": str(data),
               "eval_seed": s.eval_seed, "msaa_samples": msaa, "privileged_teacher": privileged, "chance": make_task(task).chance, "train": train_info,
               "donor_view": donor_view, "evals": {k: {**v, "args": list(wanted[k][1])} for k, v in evals.items()}}
-    result_file.write_text(json.dumps(result, indent=2) + "\n")
+    write_json(result_file, result)
     print("  " + "  ".join(f"{k} {v['pc_success']:.0f}%" for k, v in evals.items())
           + f"  ({evals['recurrent']['n']} episodes; training {train_info['train_wall_s'] / 60:.1f} min)", flush=True)
     return result
@@ -211,7 +212,7 @@ def report(out: Path) -> dict:
                                                                      c["evals"][other]["successes"])
         rows.append(entry)
     result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows), 1)}
-    (out / "report.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json(out / "report.json", result)
 
     def pc(e):
         return f"{e['pc']:.0f}% ({e['wilson_95_pc'][0]:.0f}-{e['wilson_95_pc'][1]:.0f})"

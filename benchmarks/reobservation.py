@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import evidence  # noqa: E402  the evidence runner's rows, training and statistics
 
 from lerobot_evoscene.tools.lerobot_scripts import SCRIPT_ENV, run_side_by_side  # noqa: E402
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 VARIANTS = {
     "fixed": evidence.Row(preset="ablation_full.json", note="the paper's fixed key-frame offsets (2, 3, 4)"),
@@ -158,7 +159,7 @@ def main(argv: list[str] | None = None) -> None:
             if key not in gaps:
                 gaps[key] = mismatch(ckpts[v], args.task, args.randomized, n, args.mismatch_episodes,
                                      args.eval_seed)
-                gaps_file.write_text(json.dumps(gaps, indent=2) + "\n")
+                write_json(gaps_file, gaps)
                 print(f"  {key}: {gaps[key]}", flush=True)
 
     def rate(k):
@@ -181,7 +182,7 @@ def main(argv: list[str] | None = None) -> None:
               "batch_size": args.batch_size, "eval_seed": args.eval_seed, "chance": make_task(args.task).chance,
               "variants": {v: {"note": r.note, "train": train[v]} for v, r in VARIANTS.items()},
               "settings": table, "wall_s_this_run": round(time.time() - t0, 1)}
-    (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json(out / "result.json", result)
     def pc(r):
         return f"{r['pc']:.0f}% ({r['wilson_95_pc'][0]:.0f}-{r['wilson_95_pc'][1]:.0f})"
 

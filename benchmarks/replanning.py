@@ -24,6 +24,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import evidence  # noqa: E402  the evidence runner's cells, eval commands and statistics
 
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
+
 REPLAN_LINE = "re-planning after"
 
 
@@ -127,7 +129,7 @@ def main(argv: list[str] | None = None) -> None:
                "calibration": {k: {"checks": len(v), "median": float(np.median(v)), "q90": float(np.quantile(v, 0.9))}
                                for k, v in mismatch.items()},
                "results": results, "wall_min": round((time.time() - t0) / 60, 1)}
-    (out / "replanning.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(out / "replanning.json", summary)
     print_table(summary)
 
 

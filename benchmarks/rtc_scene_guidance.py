@@ -24,6 +24,8 @@ import torch
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402  (after the rendering backend is set)
+
 
 def main() -> None:
     import gymnasium as gym
@@ -110,8 +112,7 @@ def main() -> None:
                            for d, r in rows.items()}}
     print(json.dumps(result, indent=2))
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(args.out, result)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from lerobot_evoscene.tools.lerobot_scripts import BIN, SCRIPT_ENV, run_side_by_side, run_timed, suite_eval_command
+from lerobot_evoscene.tools.result_file import write_json
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -108,7 +109,7 @@ def main() -> None:
               "scene_sensitivity": {str(k): {m: round(v[m], 3) for m in ("policy_spread_ratio", "policy_cosine",
                                                                           "blind_spread_ratio", "blind_cosine")}
                                     for k, v in sensitivity.items()}}
-    (out / "result.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json(out / "result.json", result)
     print(f"{args.task} ({'Rand' if args.randomized else 'Clean'}), {args.steps} steps, trained in "
           f"{result['train_wall_s'] / 60:.1f} min")
     for name, r in rates.items():

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from lerobot_evoscene.tools.lerobot_scripts import BIN, run_logged, run_side_by_side, suite_eval_command
+from lerobot_evoscene.tools.result_file import write_json
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CONFIG = REPO / "policy_configs" / "evoscene_tiny.json"
@@ -197,7 +198,7 @@ def main(argv=None) -> dict:
     probe = scene_depth_probe(ckpt, data_root, repo_id, max_episodes=args.probe_episodes)
     probe_png = probe_figure(probe, figures / "scene_depth_probe.png")
     probe.pop("_figure")
-    (out / "scene_depth_probe.json").write_text(json.dumps(probe, indent=2) + "\n")
+    write_json(out / "scene_depth_probe.json", probe)
     depth_png = scene_depth_figure(ckpt, data_root, repo_id, figures / "scene_depth.png")
     traj_png = plot_trajectory(deploy, args.task, args.resolution, args.eval_seed, figures / "trajectory.png",
                                randomized=args.randomized, msaa_samples=args.msaa_samples)

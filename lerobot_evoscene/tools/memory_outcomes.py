@@ -21,6 +21,8 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402  (after the rendering backend is set)
+
 NONE = "none"  # went for no candidate
 COMMITTED = 0.5  # went for a candidate: came within this fraction of its distance at the decision step
 
@@ -124,8 +126,7 @@ def main(argv: list[str] | None = None) -> None:
     summary = {k: v for k, v in result.items() if k != "episodes"}
     print(json.dumps(summary, indent=2))
     if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps(result, indent=2) + "\n")
+        write_json(a.out, result)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ Depth targets are the teacher's per-view depth (the recorder's teacher data), av
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from pathlib import Path
@@ -31,6 +30,8 @@ import numpy as np
 import torch
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402  (after the rendering backend is set)
 
 RIDGE_STRENGTHS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)  # per training sample, on standardized features
 DELTA1 = 1.25  # the depth literature's threshold: a pixel is right when max(d/d*, d*/d) < 1.25
@@ -326,8 +327,7 @@ def main(argv: list[str] | None = None) -> None:
         m = res["mean"]
         print(f"  {name:12s} AbsRel {m['abs_rel']:.3f}  RMSE(log) {m['rmse_log']:.3f}  δ1 {m['delta1']:.3f}")
     if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps(r, indent=2) + "\n")
+        write_json(a.out, r)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,6 @@ expert's first actions from the same state. It compares the mean displacement (x
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 
 from lerobot_evoscene.envs.rendering import MSAA_SAMPLES
+from lerobot_evoscene.tools.result_file import write_json
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -121,8 +121,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"  every view blanked: spread {r['blind_spread']:.3f} ({r['blind_spread_ratio']:.2f}x), "
           f"cosine {r['blind_cosine']:.2f}")
     if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps(r, indent=2) + "\n")
+        write_json(a.out, r)
 
 
 if __name__ == "__main__":
