@@ -44,12 +44,9 @@ def decision_features(half_height: float, episodes: int, seed: int) -> dict[str,
     from lerobot_evoscene.teachers.base import TeacherGrid, make_teacher
 
     teacher = make_teacher("sim_geometry", TeacherGrid.from_config(EvoSceneConfig()))
-    default = OccludedReachTask.puck_half_height
-    OccludedReachTask.puck_half_height = half_height  # the scene is built from it in the env's constructor
-    try:
-        env = EvoSceneFetchEnv(task="occluded_reach", randomized=True)
-    finally:
-        OccludedReachTask.puck_half_height = default
+    task = OccludedReachTask()
+    task.puck_half_height = half_height  # the env builds its scene from it
+    env = EvoSceneFetchEnv(task=task, randomized=True)
     feats: dict[str, list[torch.Tensor]] = {"cameras": [], "privileged": [], "privileged_without_marker": []}
     goals = []
     for s in range(seed, seed + episodes):

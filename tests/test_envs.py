@@ -263,3 +263,20 @@ def test_plugin_modules_import_without_mujoco():
         "assert not heavy, heavy"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=os.path.dirname(os.path.dirname(__file__)))
+
+
+def test_env_takes_a_built_task_whose_scene_parameters_it_uses():
+    from lerobot_evoscene.envs.tasks import OccludedReachTask, make_task
+
+    task = OccludedReachTask()
+    task.puck_half_height = 0.004  # on this instance only
+    env = EvoSceneFetchEnv(task, resolution=32)
+    assert env.task == "occluded_reach" and env.task_obj is task
+    assert env.scene.model.geom("goal").size[1] == pytest.approx(0.004)
+    default = EvoSceneFetchEnv("occluded_reach", resolution=32)
+    assert default.scene.model.geom("goal").size[1] == pytest.approx(OccludedReachTask.puck_half_height)
+    assert OccludedReachTask.puck_half_height != 0.004
+    with pytest.raises(ValueError, match="reobserve_steps sets the period"):
+        EvoSceneFetchEnv(make_task("remember_side"), reobserve_steps=8)
+    env.close()
+    default.close()

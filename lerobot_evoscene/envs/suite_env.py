@@ -38,7 +38,7 @@ from lerobot_evoscene.envs.events import (  # noqa: E402
 )
 from lerobot_evoscene.envs.fetch_scene import FetchScene, MultiViewCamera  # noqa: E402
 from lerobot_evoscene.envs.rendering import MSAA_SAMPLES  # noqa: E402
-from lerobot_evoscene.envs.tasks import make_task  # noqa: E402
+from lerobot_evoscene.envs.tasks import Task, make_task  # noqa: E402
 
 DEFAULT_RESOLUTION = 96
 FPS = 25
@@ -49,7 +49,7 @@ class EvoSceneFetchEnv(gym.Env):
 
     def __init__(
         self,
-        task: str = "pick_place",
+        task: str | Task = "pick_place",
         resolution: int = DEFAULT_RESOLUTION,
         randomized: bool = False,
         view_dropout: float = 0.0,
@@ -69,8 +69,13 @@ class EvoSceneFetchEnv(gym.Env):
         if render_mode != "rgb_array":
             raise ValueError(f"Only render_mode='rgb_array' is supported, got {render_mode!r}.")
         self.events = parse_events(events, field="events (--env.events)")
-        self.task_obj = make_task(task, reobserve_steps=reobserve_steps)
-        self.task = task
+        if isinstance(task, Task):  # a task built by the caller, e.g. with a scene parameter changed
+            if reobserve_steps is not None:
+                raise ValueError("reobserve_steps sets the period of a task built from its name; a Task instance "
+                                 "already has its period (build it with make_task(name, reobserve_steps)).")
+            self.task_obj, self.task = task, task.name
+        else:
+            self.task_obj, self.task = make_task(task, reobserve_steps=reobserve_steps), task
         self.task_description = self.task_obj.instruction
         self.resolution = int(resolution)
         self.randomized = bool(randomized)
