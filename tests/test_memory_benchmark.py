@@ -125,6 +125,15 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
     counts = [result[k]["k"] for k in ("went_for_answer", "went_for_a_wrong_candidate", "went_for_none")]
     assert sum(counts) == 2
 
+    # What the carried scene holds of the cue at three calls: held-out accuracy of a probe on frozen states.
+    from lerobot_evoscene.tools.cue_probe import CALLS, cue_probe
+
+    probe = cue_probe(folder / "train" / "checkpoints" / "last" / "pretrained_model", "remember_side", 10, 5000)
+    assert probe["episodes"] == 10 and 50.0 <= probe["majority_answer_pc"] <= 100.0
+    # The first delay and decision calls always have a carried prior; a one-period cue's last call does not.
+    assert {f"{c}.{s}" for c in CALLS[1:] for s in ("prior", "s_p")} <= set(probe["held_out_pc"])
+    assert all(0.0 <= v <= 100.0 for v in probe["held_out_pc"].values())
+
 
 def test_init_from_needs_that_checkpoint(tmp_path):
     with pytest.raises(SystemExit, match="run that mode first"):

@@ -1,0 +1,140 @@
+"""Does the carried scene still hold a memory task's cue when the decision comes?
+
+A memory task fails with the recurrent prior either because the scene state never took the cue in, because
+the chain of written-back priors lost it during the delay, or because the action expert does not act on what
+the prior holds. Success alone cannot tell these apart. This replays episodes in-process with a checkpoint
+(the deployed path: `select_action`, with the recurrent prior on whatever the checkpoint's prior_mode) and keeps, at three control calls of each episode,
+the prior the call started from (s̄, the previous call's written-back scene) and the corrected scene s_p:
+
+- `last_cue_call`: the last call whose observation shows the cue;
+- `first_delay_call`: the next one; its prior was written back by a call that saw the cue;
+- `decision_call`: the call that sees the candidates appear; its prior has come through the whole delay.
+
+At each, a linear probe (ridge on one-hot answers, strength chosen on held-out episodes) is fitted on the
+frozen states of some episodes and read on the others (5 folds over episodes); its held-out accuracy against
+the majority answer's rate says how much of the cue each state still holds. Nothing is trained in the policy.
+
+    python -m lerobot_evoscene.tools.cue_probe --checkpoint CKPT --task remember_side --episodes 80 \
+        --seed 5000 --out cue_probe.json [--events "show:cue@cue"]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402  (after the rendering backend is set)
+
+CALLS = ("last_cue_call", "first_delay_call", "decision_call")
+FOLDS = 5
+
+
+def episode_states(policy, pre, post, env, seed: int) -> dict:
+    """One episode with the recurrent prior: the answer, success, and (prior, s_p) at each of CALLS."""
+    from lerobot_evoscene.tools.diagnostics import policy_step_action
+
+    obs, _ = env.reset(seed=seed)
+    task = env.unwrapped.task_obj
+    period = policy.config.n_action_steps
+    if task.period != period:
+        raise ValueError(f"the task re-observes every {task.period} steps, the policy every {period}; "
+                         f"evaluate with --env.reobserve_steps={period}.")
+    at = {task.cue_steps - period: "last_cue_call", task.cue_steps: "first_delay_call",
+          task.decision_step: "decision_call"}
+    policy.reset()
+    kept, success = {}, False
+    for step in range(env.unwrapped._max_episode_steps):
+        calls = step % period == 0
+        prior = policy.scene_prior if calls else None
+        action = policy_step_action(policy, pre, post, env, obs)
+        if calls and step in at:
+            s_p = policy.last_chunk_info["s_p"]
+            kept[at[step]] = {"prior": None if prior is None else prior[0].flatten().float().numpy().copy(),
+                              "s_p": s_p[0].flatten().float().numpy().copy()}
+        obs, _, terminated, truncated, info = env.step(action)
+        success = bool(info.get("is_success", False))
+        if terminated or truncated:
+            break
+    return {"seed": seed, "answer": task.answer(), "success": success, "states": kept}
+
+
+def held_out_accuracy(x: np.ndarray, labels: np.ndarray, seed: int = 0) -> float:
+    """Fraction of episodes whose answer a ridge probe fitted on the other folds' episodes names right."""
+    from lerobot_evoscene.tools.scene_probe import fit_probe
+
+    classes = np.unique(labels)
+    y = (labels[:, None] == classes[None]).astype(np.float64)
+    folds = np.random.default_rng(seed).permutation(len(x)) % FOLDS
+    right = 0
+    for f in range(FOLDS):
+        test = folds == f
+        probe = fit_probe(x[~test], y[~test], np.arange(int((~test).sum())), seed=seed)
+        right += int((probe.predict(x[test]).argmax(1) == np.searchsorted(classes, labels[test])).sum())
+    return right / len(x)
+
+
+def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str = "", resolution: int = 96,
+              msaa_samples: int = 0) -> dict:
+    import gymnasium as gym
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_evoscene.envs.registration import GYM_IDS
+    from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+
+    config = PreTrainedConfig.from_pretrained(checkpoint)
+    if not getattr(config, "scene_tokens", False):
+        raise ValueError(f"{checkpoint} has no scene tokens (scene_tokens=false): nothing is carried to probe.")
+    config.prior_mode = "recurrent"  # what is probed is the carried prior, whatever the checkpoint deploys with
+    policy = EvoScenePolicy.from_pretrained(checkpoint, config=config)
+    policy.eval()
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    env = gym.make(GYM_IDS[task], resolution=resolution, randomized=True, msaa_samples=msaa_samples, events=events,
+                   reobserve_steps=policy.config.n_action_steps)
+    rows = []
+    for i in range(episodes):
+        rows.append(episode_states(policy, pre, post, env, seed + i))
+        if (i + 1) % 10 == 0 or i + 1 == episodes:
+            print(f"episode {i + 1}/{episodes}", flush=True)
+    env.close()
+    labels = np.array([r["answer"] for r in rows])
+    _, counts = np.unique(labels, return_counts=True)
+    result = {"checkpoint": str(checkpoint), "task": task, "episodes": episodes, "seed": seed, "events": events,
+              "success_pc": round(100 * float(np.mean([r["success"] for r in rows])), 1),
+              "majority_answer_pc": round(100 * counts.max() / len(labels), 1), "folds": FOLDS, "held_out_pc": {}}
+    for call in CALLS:
+        for state in ("prior", "s_p"):
+            x = [r["states"].get(call, {}).get(state) for r in rows]
+            if any(v is None for v in x):  # a first call has no prior (cue of one period: no call before it)
+                continue
+            result["held_out_pc"][f"{call}.{state}"] = round(100 * held_out_accuracy(np.stack(x), labels, seed), 1)
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--task", default="remember_side")
+    p.add_argument("--episodes", type=int, default=80)
+    p.add_argument("--seed", type=int, default=5000)
+    p.add_argument("--events", default="", help="the env's event schedule, as --env.events")
+    p.add_argument("--msaa-samples", type=int, default=0)
+    p.add_argument("--out", type=Path, default=None)
+    a = p.parse_args(argv)
+    if a.episodes < 2 * FOLDS:
+        p.error(f"--episodes {a.episodes}: the probe holds out a fifth of the episodes; give at least {2 * FOLDS}.")
+    r = cue_probe(a.checkpoint, a.task, a.episodes, a.seed, a.events, msaa_samples=a.msaa_samples)
+    print(f"success {r['success_pc']}%; majority answer {r['majority_answer_pc']}% of {r['episodes']} episodes")
+    for k, v in r["held_out_pc"].items():
+        print(f"  {k:24s} held-out cue accuracy {v:.1f}%")
+    if a.out:
+        write_json(a.out, r)
+
+
+if __name__ == "__main__":
+    main()
