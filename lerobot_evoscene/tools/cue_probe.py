@@ -28,7 +28,8 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from lerobot_evoscene.tools.result_file import write_json  # noqa: E402  (after the rendering backend is set)
+from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay  # noqa: E402  (after the rendering backend is set)
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 CALLS = ("last_cue_call", "first_delay_call", "decision_call")
 FOLDS = 5
@@ -80,22 +81,15 @@ def held_out_accuracy(x: np.ndarray, labels: np.ndarray, seed: int = 0) -> float
 
 def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str = "", resolution: int = 96,
               msaa_samples: int = 0) -> dict:
-    import gymnasium as gym
     from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.policies.factory import make_pre_post_processors
-
-    from lerobot_evoscene.envs.registration import GYM_IDS
-    from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
 
     config = PreTrainedConfig.from_pretrained(checkpoint)
     if not getattr(config, "scene_tokens", False):
         raise ValueError(f"{checkpoint} has no scene tokens (scene_tokens=false): nothing is carried to probe.")
-    config.prior_mode = "recurrent"  # what is probed is the carried prior, whatever the checkpoint deploys with
-    policy = EvoScenePolicy.from_pretrained(checkpoint, config=config)
-    policy.eval()
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
-    env = gym.make(GYM_IDS[task], resolution=resolution, randomized=True, msaa_samples=msaa_samples, events=events,
-                   reobserve_steps=policy.config.n_action_steps)
+    # What is probed is the carried prior, whatever the checkpoint deploys with; the task re-observes when
+    # the policy does, so the three calls fall on the task's timeline.
+    policy, pre, post, env = load_replay(checkpoint, task, seed, events, resolution, msaa_samples,
+                                         {"prior_mode": "recurrent"}, reobserve_steps=config.n_action_steps)
     rows = []
     for i in range(episodes):
         rows.append(episode_states(policy, pre, post, env, seed + i))
@@ -118,12 +112,7 @@ def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, required=True)
-    p.add_argument("--task", default="remember_side")
-    p.add_argument("--episodes", type=int, default=80)
-    p.add_argument("--seed", type=int, default=5000)
-    p.add_argument("--events", default="", help="the env's event schedule, as --env.events")
-    p.add_argument("--msaa-samples", type=int, default=0)
+    add_replay_args(p, episodes=80)
     p.add_argument("--out", type=Path, default=None)
     a = p.parse_args(argv)
     if a.episodes < 2 * FOLDS:

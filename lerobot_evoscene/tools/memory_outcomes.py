@@ -21,7 +21,8 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from lerobot_evoscene.tools.result_file import write_json  # noqa: E402  (after the rendering backend is set)
+from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay  # noqa: E402  (after the rendering backend is set)
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 NONE = "none"  # went for no candidate
 COMMITTED = 0.5  # went for a candidate: came within this fraction of its distance at the decision step
@@ -58,23 +59,9 @@ def episode_outcome(policy, pre, post, env, seed: int) -> dict:
 
 def outcomes(checkpoint: Path, task: str, episodes: int, seed: int, events: str = "", resolution: int = 96,
              msaa_samples: int = 0, policy_args: dict | None = None) -> dict:
-    import gymnasium as gym
-    from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.policies.factory import make_pre_post_processors
-
-    from lerobot_evoscene.envs.registration import GYM_IDS
-    from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
     from lerobot_evoscene.tools.success_stats import wilson_interval
 
-    config = PreTrainedConfig.from_pretrained(checkpoint)
-    for field, value in (policy_args or {}).items():
-        if not hasattr(config, field):
-            raise SystemExit(f"--policy-arg {field}: the checkpoint's config has no such field.")
-        setattr(config, field, value)
-    policy = EvoScenePolicy.from_pretrained(checkpoint, config=config)
-    policy.eval()
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
-    env = gym.make(GYM_IDS[task], resolution=resolution, randomized=True, msaa_samples=msaa_samples, events=events)
+    policy, pre, post, env = load_replay(checkpoint, task, seed, events, resolution, msaa_samples, policy_args)
     rows = []
     for i in range(episodes):
         rows.append(episode_outcome(policy, pre, post, env, seed + i))
@@ -105,12 +92,7 @@ def outcomes(checkpoint: Path, task: str, episodes: int, seed: int, events: str 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", type=Path, required=True)
-    p.add_argument("--task", default="remember_side")
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--seed", type=int, default=5000)
-    p.add_argument("--events", default="", help="the env's event schedule, as --env.events")
-    p.add_argument("--msaa-samples", type=int, default=0)
+    add_replay_args(p, episodes=50)
     p.add_argument("--policy-arg", action="append", default=[], metavar="FIELD=VALUE",
                    help="a policy config override, e.g. prior_mode=cold")
     p.add_argument("--out", type=Path, default=None)

@@ -1,0 +1,45 @@
+"""Replaying memory-task episodes in-process with a checkpoint: the tools' shared arguments and set-up.
+
+The seeds are seed, seed+1, ... (the seeds lerobot-eval gives its episodes), so a tool's episodes are the
+evaluation's own; the policy's sampling noise is seeded from the same seed, so a replay repeats.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_replay_args(p: argparse.ArgumentParser, episodes: int) -> None:
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--task", default="remember_side")
+    p.add_argument("--episodes", type=int, default=episodes)
+    p.add_argument("--seed", type=int, default=5000)
+    p.add_argument("--events", default="", help="the env's event schedule, as --env.events")
+    p.add_argument("--msaa-samples", type=int, default=0)
+
+
+def load_replay(checkpoint: Path, task: str, seed: int, events: str = "", resolution: int = 96,
+                msaa_samples: int = 0, policy_args: dict | None = None, reobserve_steps: int | None = None):
+    """(policy, preprocessor, postprocessor, env): the checkpoint with `policy_args` set on its config, in eval
+    mode, and the task's Rand env with `events`."""
+    import gymnasium as gym
+    import torch
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_evoscene.envs.registration import GYM_IDS
+    from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+
+    config = PreTrainedConfig.from_pretrained(checkpoint)
+    for field, value in (policy_args or {}).items():
+        if not hasattr(config, field):
+            raise SystemExit(f"--policy-arg {field}: the checkpoint's config has no such field.")
+        setattr(config, field, value)
+    policy = EvoScenePolicy.from_pretrained(checkpoint, config=config)
+    policy.eval()
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    env = gym.make(GYM_IDS[task], resolution=resolution, randomized=True, msaa_samples=msaa_samples, events=events,
+                   reobserve_steps=reobserve_steps)
+    torch.manual_seed(seed)
+    return policy, pre, post, env
