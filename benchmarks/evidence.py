@@ -229,7 +229,7 @@ def train_once(s: Settings, row: Row, data: Path, name: str, seed: int, train_di
             "updt_s": round(statistics.mean(u for u, _ in windows), 4) if windows else None,
             "data_s": round(statistics.mean(d for _, d in windows), 4) if windows else None,
             "params": checkpoint_params(train_dir / "checkpoints" / "last" / "pretrained_model")}
-    timing.write_text(json.dumps(info, indent=2))
+    write_json(timing, info)
     return info
 
 

@@ -13,7 +13,6 @@ round); the ratio is the median over rounds of candidate / EvoScene in the same 
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 from pathlib import Path
@@ -22,6 +21,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import cost_table  # noqa: E402  synthetic suite-shaped inputs and the rows' builders
+
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 # name -> (row, size overrides on top of the evidence row's arguments); {} is the evidence row itself.
 CANDIDATES: dict[str, tuple[str, dict]] = {
@@ -70,10 +71,9 @@ def main(argv: list[str] | None = None) -> None:
         print(f"| {r['candidate']} | {r['params'] / 1e6:.1f} M | {r['step_s_median']:.2f} s | "
               f"{r['vs_evoscene_median']:.2f} |")
     if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps({"command": " ".join(["benchmarks/peer_sizing.py", *(argv or sys.argv[1:])]),
-                                     "torch": torch.__version__, "threads": torch.get_num_threads(),
-                                     "rounds": a.rounds, "rows": rows}, indent=2) + "\n")
+        write_json(a.out, {"command": " ".join(["benchmarks/peer_sizing.py", *(argv or sys.argv[1:])]),
+                           "torch": torch.__version__, "threads": torch.get_num_threads(), "rounds": a.rounds,
+                           "rows": rows})
 
 
 if __name__ == "__main__":

@@ -78,7 +78,7 @@ def main() -> None:
                           f"--dataset.root={data}", f"--output_dir={train_dir}", f"--steps={args.steps}",
                           f"--batch_size={args.batch_size}", f"--save_freq={args.save_freq}", f"--seed={args.seed}",
                           *overrides], out / "train.log")
-        timing.write_text(json.dumps({"train_wall_s": round(wall, 1)}))
+        write_json(timing, {"train_wall_s": round(wall, 1)})
     ckpts = sorted((p for p in (train_dir / "checkpoints").iterdir() if p.name.isdigit()), key=lambda p: int(p.name))
 
     sensitivity = {}

@@ -16,6 +16,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from lerobot_evoscene.data.record_suite import record_suite_report  # noqa: E402
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 
 def main() -> None:
@@ -38,7 +39,7 @@ def main() -> None:
                              "failed_seeds": rep.failed_seeds, "dataset_mb": round(size / 2**20, 2)})
                 print(json.dumps(rows[-1]))
     meta = {"resolution": a.resolution, "machine": f"{platform.machine()} {os.cpu_count()} cpus"}
-    Path(a.out).write_text(json.dumps({"meta": meta, "results": rows}, indent=2))
+    write_json(Path(a.out), {"meta": meta, "results": rows})
 
 
 if __name__ == "__main__":

@@ -231,7 +231,7 @@ def main(argv=None) -> dict:
             "logs": rel(logs),
         },
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
     print("\n=== EvoScene demo finished in {:.1f} min ===".format(summary["wall_time_s"] / 60))
     setting = "Rand" if args.randomized else "Clean"
     print(f"success on `{args.task}` ({setting}): trained {trained['pc_success']:.1f}%  vs every view dropped "
