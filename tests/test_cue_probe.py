@@ -24,3 +24,10 @@ def test_probe_names_one_of_three_cues():
     for i, c in enumerate(("red", "green", "blue")):
         x[labels == c, i] += 4.0
     assert held_out_accuracy(x, labels) >= 0.9
+
+
+def test_majority_rate_is_what_reading_nothing_scores():
+    from lerobot_evoscene.tools.cue_probe import majority_pc
+
+    assert majority_pc(["red", "red", "blue", "green"]) == 50.0
+    assert majority_pc(np.array(["left"] * 3)) == 100.0

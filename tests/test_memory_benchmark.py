@@ -130,6 +130,7 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
 
     probe = cue_probe(folder / "train" / "checkpoints" / "last" / "pretrained_model", "remember_side", 10, 5000)
     assert probe["episodes"] == 10 and 50.0 <= probe["majority_answer_pc"] <= 100.0
+    assert set(probe["held_out_episodes"]) == set(probe["held_out_pc"]) == set(probe["subset_majority_answer_pc"])
     # The first delay and decision calls always have a carried prior; a one-period cue's last call does not.
     assert {f"{c}.{s}" for c in CALLS[1:] for s in ("prior", "s_p")} <= set(probe["held_out_pc"])
     assert all(0.0 <= v <= 100.0 for v in probe["held_out_pc"].values())

@@ -3,8 +3,9 @@
 A memory task fails with the recurrent prior either because the scene state never took the cue in, because
 the chain of written-back priors lost it during the delay, or because the action expert does not act on what
 the prior holds. Success alone cannot tell these apart. This replays episodes in-process with a checkpoint
-(the deployed path: `select_action`, with the recurrent prior on whatever the checkpoint's prior_mode) and keeps, at three control calls of each episode,
-the prior the call started from (s̄, the previous call's written-back scene) and the corrected scene s_p:
+(the deployed path, `select_action`, with the recurrent prior on whatever the checkpoint's prior_mode) and
+keeps, at three control calls of each episode, the prior the call started from (s̄, the previous call's
+written-back scene) and the corrected scene s_p:
 
 - `last_cue_call`: the last call whose observation shows the cue;
 - `first_delay_call`: the next one; its prior was written back by a call that saw the cue;
@@ -28,7 +29,7 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay  # noqa: E402  (after the rendering backend is set)
+from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay  # noqa: E402  (MUJOCO_GL first)
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 CALLS = ("last_cue_call", "first_delay_call", "decision_call")
@@ -96,18 +97,29 @@ def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str
         if (i + 1) % 10 == 0 or i + 1 == episodes:
             print(f"episode {i + 1}/{episodes}", flush=True)
     env.close()
-    labels = np.array([r["answer"] for r in rows])
-    _, counts = np.unique(labels, return_counts=True)
     result = {"checkpoint": str(checkpoint), "task": task, "episodes": episodes, "seed": seed, "events": events,
               "success_pc": round(100 * float(np.mean([r["success"] for r in rows])), 1),
-              "majority_answer_pc": round(100 * counts.max() / len(labels), 1), "folds": FOLDS, "held_out_pc": {}}
+              "majority_answer_pc": majority_pc([r["answer"] for r in rows]), "folds": FOLDS, "held_out_pc": {},
+              "held_out_episodes": {}, "subset_majority_answer_pc": {}}
     for call in CALLS:
         for state in ("prior", "s_p"):
-            x = [r["states"].get(call, {}).get(state) for r in rows]
-            if any(v is None for v in x):  # a first call has no prior (cue of one period: no call before it)
+            # Episodes without this state drop out of its probe only: a one-period cue's last call has no prior
+            # before it, and an episode that ended early (a touch) has no later calls.
+            have = [r for r in rows if r["states"].get(call, {}).get(state) is not None]
+            if len(have) < 2 * FOLDS:
                 continue
-            result["held_out_pc"][f"{call}.{state}"] = round(100 * held_out_accuracy(np.stack(x), labels, seed), 1)
+            key, labels = f"{call}.{state}", np.array([r["answer"] for r in have])
+            x = np.stack([r["states"][call][state] for r in have])
+            result["held_out_pc"][key] = round(100 * held_out_accuracy(x, labels, seed), 1)
+            result["held_out_episodes"][key] = len(have)
+            result["subset_majority_answer_pc"][key] = majority_pc(labels)
     return result
+
+
+def majority_pc(labels) -> float:
+    """The rate of guessing the commonest answer: what a probe that reads nothing scores."""
+    _, counts = np.unique(np.asarray(labels), return_counts=True)
+    return round(100 * counts.max() / counts.sum(), 1)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -120,7 +132,8 @@ def main(argv: list[str] | None = None) -> None:
     r = cue_probe(a.checkpoint, a.task, a.episodes, a.seed, a.events, msaa_samples=a.msaa_samples)
     print(f"success {r['success_pc']}%; majority answer {r['majority_answer_pc']}% of {r['episodes']} episodes")
     for k, v in r["held_out_pc"].items():
-        print(f"  {k:24s} held-out cue accuracy {v:.1f}%")
+        print(f"  {k:24s} held-out cue accuracy {v:.1f}% of {r['held_out_episodes'][k]} episodes "
+              f"(majority answer {r['subset_majority_answer_pc'][k]:.1f}%)")
     if a.out:
         write_json(a.out, r)
 
