@@ -82,15 +82,13 @@ def held_out_accuracy(x: np.ndarray, labels: np.ndarray, seed: int = 0) -> float
 
 def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str = "", resolution: int = 96,
               msaa_samples: int = 0) -> dict:
-    from lerobot.configs.policies import PreTrainedConfig
-
-    config = PreTrainedConfig.from_pretrained(checkpoint)
-    if not getattr(config, "scene_tokens", False):
-        raise ValueError(f"{checkpoint} has no scene tokens (scene_tokens=false): nothing is carried to probe.")
     # What is probed is the carried prior, whatever the checkpoint deploys with; the task re-observes when
     # the policy does, so the three calls fall on the task's timeline.
     policy, pre, post, env = load_replay(checkpoint, task, seed, events, resolution, msaa_samples,
-                                         {"prior_mode": "recurrent"}, reobserve_steps=config.n_action_steps)
+                                         {"prior_mode": "recurrent"}, match_policy_period=True)
+    if not policy.config.scene_tokens:
+        env.close()
+        raise ValueError(f"{checkpoint} has no scene tokens (scene_tokens=false): nothing is carried to probe.")
     rows = []
     for i in range(episodes):
         rows.append(episode_states(policy, pre, post, env, seed + i))

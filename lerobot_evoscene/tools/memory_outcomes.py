@@ -21,7 +21,7 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay  # noqa: E402  (after the rendering backend is set)
+from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay  # noqa: E402  (MUJOCO_GL first)
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 NONE = "none"  # went for no candidate

@@ -20,9 +20,10 @@ def add_replay_args(p: argparse.ArgumentParser, episodes: int) -> None:
 
 
 def load_replay(checkpoint: Path, task: str, seed: int, events: str = "", resolution: int = 96,
-                msaa_samples: int = 0, policy_args: dict | None = None, reobserve_steps: int | None = None):
+                msaa_samples: int = 0, policy_args: dict | None = None, match_policy_period: bool = False):
     """(policy, preprocessor, postprocessor, env): the checkpoint with `policy_args` set on its config, in eval
-    mode, and the task's Rand env with `events`."""
+    mode, and the task's Rand env with `events`; `match_policy_period`: the task re-observes every
+    n_action_steps of the policy (else at the task's default period, as lerobot-eval runs it)."""
     import gymnasium as gym
     import torch
     from lerobot.configs.policies import PreTrainedConfig
@@ -40,6 +41,6 @@ def load_replay(checkpoint: Path, task: str, seed: int, events: str = "", resolu
     policy.eval()
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     env = gym.make(GYM_IDS[task], resolution=resolution, randomized=True, msaa_samples=msaa_samples, events=events,
-                   reobserve_steps=reobserve_steps)
+                   reobserve_steps=policy.config.n_action_steps if match_policy_period else None)
     torch.manual_seed(seed)
     return policy, pre, post, env
