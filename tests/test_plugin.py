@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from subprocess_limits import FRESH_PYTHON_TIMEOUT_S
+
 BIN = Path(sys.executable).parent
 
 
@@ -21,7 +23,7 @@ def test_discovery_from_clean_subprocess():
         "cls = get_policy_class('evoscene')\n"
         "print(cls.__module__, cls.__name__, PreTrainedConfig.get_choice_class('evoscene').__name__)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=FRESH_PYTHON_TIMEOUT_S)
     assert out.returncode == 0, out.stderr
     assert "lerobot_evoscene.modeling_evoscene EvoScenePolicy EvoSceneConfig" in out.stdout
 
@@ -33,17 +35,18 @@ def test_plugin_import_stays_light():
         "'lerobot_evoscene.supervision.hooks') if m in sys.modules]\n"
         "print('HEAVY', heavy)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=FRESH_PYTHON_TIMEOUT_S)
     assert out.returncode == 0, out.stderr
     assert "HEAVY []" in out.stdout
 
 
 def test_lerobot_train_help_lists_evoscene_options():
-    out = subprocess.run([str(BIN / "lerobot-train"), "--help"], capture_output=True, text=True, timeout=180)
+    out = subprocess.run([str(BIN / "lerobot-train"), "--help"], capture_output=True, text=True,
+                         timeout=FRESH_PYTHON_TIMEOUT_S)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "evoscene" in out.stdout.split("--policy.type {", 1)[1].split("}", 1)[0]
     out = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=evoscene", "--help"],
-                         capture_output=True, text=True, timeout=180)
+                         capture_output=True, text=True, timeout=FRESH_PYTHON_TIMEOUT_S)
     assert out.returncode == 0, out.stderr[-2000:]
     for option in ("--policy.n_prior_slots", "--policy.n_obs_slots", "--policy.key_frame_offsets",
                    "--policy.prior_mode", "--policy.loss_hooks"):

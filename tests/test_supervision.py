@@ -9,6 +9,7 @@ import pytest
 import torch
 from helpers import make_batch, tiny_config
 from safetensors.torch import load_file
+from subprocess_limits import FRESH_PYTHON_TIMEOUT_S
 from teacher_data import synthetic_cache
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
@@ -310,7 +311,7 @@ def test_deployment_neither_imports_nor_builds_the_supervision():
         "assert len(p.loss_hooks) == 0\n"
     )
     root = Path(__file__).parents[1]
-    subprocess.run([sys.executable, "-c", code], cwd=root, check=True, timeout=120)
+    subprocess.run([sys.executable, "-c", code], cwd=root, check=True, timeout=FRESH_PYTHON_TIMEOUT_S)
 
 
 def test_supervision_config_errors_name_the_field():
