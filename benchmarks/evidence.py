@@ -293,11 +293,10 @@ def paired_difference(successes: list[bool], against: list[bool]) -> dict:
 
 def success_rate(successes: list[bool]) -> dict:
     """Per-episode successes -> rate in percent with its 95% Wilson interval."""
-    from lerobot_evoscene.tools.success_stats import wilson_interval
+    from lerobot_evoscene.tools.success_stats import wilson_percent
 
     k, n = sum(successes), len(successes)
-    lo, hi = wilson_interval(k, n)
-    return {"pc": round(100 * k / n, 1), "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)], "n": n}
+    return {"pc": round(100 * k / n, 1), "wilson_95_pc": wilson_percent(k, n), "n": n}
 
 
 def _paired_cell(cells: list[dict], c: dict, row: str) -> dict | None:
@@ -307,16 +306,15 @@ def _paired_cell(cells: list[dict], c: dict, row: str) -> dict | None:
 
 
 def report(out: Path, baseline: str = "baseline") -> dict:
-    from lerobot_evoscene.tools.success_stats import wilson_interval
+    from lerobot_evoscene.tools.success_stats import wilson_percent
 
     cells = [json.loads(f.read_text()) for f in sorted(out.glob("*/*/seed*/cell.json"))]
     rows = []
     for c in cells:
         t = c["eval"]["trained"]
         k = sum(t["successes"])
-        lo, hi = wilson_interval(k, t["n"])
         entry = {"task": c["task"], "row": c["row"], "seed": c["seed"], "success_pc": round(100 * k / t["n"], 1),
-                 "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)], "n": t["n"],
+                 "wilson_95_pc": wilson_percent(k, t["n"]), "n": t["n"],
                  "blind_pc": c["eval"]["blind"]["pc_success"], "chance_pc": round(100 * c["chance"], 1),
                  "train_min": round(c["train"]["train_wall_s"] / 60, 1), "updt_s": c["train"]["updt_s"],
                  "params": c["train"]["params"]}

@@ -74,7 +74,7 @@ def calibrate(checkpoint: Path, task: str, randomized: bool, msaa: int, conds: d
 
 def main(argv: list[str] | None = None) -> None:
     from lerobot_evoscene.tools.lerobot_scripts import run_side_by_side
-    from lerobot_evoscene.tools.success_stats import wilson_interval
+    from lerobot_evoscene.tools.success_stats import wilson_percent
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", type=Path, help="required unless --report")
@@ -120,8 +120,7 @@ def main(argv: list[str] | None = None) -> None:
         for key, (_, log) in jobs.items():
             successes = evidence.read_successes(out / key)["successes"]
             k, n = sum(successes), len(successes)
-            lo, hi = wilson_interval(k, n)
-            results[key] = {"pc": round(100 * k / n, 1), "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)],
+            results[key] = {"pc": round(100 * k / n, 1), "wilson_95_pc": wilson_percent(k, n),
                             "n": n, "successes": successes, "replans": log.read_text().count(REPLAN_LINE),
                             "command": " ".join(str(c) for c in jobs[key][0])}
     summary = {"checkpoint": str(a.checkpoint), "task": a.task, "randomized": a.randomized,

@@ -43,7 +43,7 @@ def evaluate_all(args, runs: dict[str, tuple[Path, float]], out: Path) -> dict:
 
 
 def main() -> None:
-    from lerobot_evoscene.tools.success_stats import describe, wilson_interval
+    from lerobot_evoscene.tools.success_stats import describe, wilson_percent
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task", required=True)
@@ -102,7 +102,7 @@ def main() -> None:
     rates = evaluate_all(args, {"trained": (last, 0.0), "blind": (last, 1.0), "untrained": (untrained, 0.0)}, out)
     for r in rates.values():
         r["pc"] = 100 * r["successes"] / r["n"]
-        r["wilson_95_pc"] = [round(100 * x, 1) for x in wilson_interval(r["successes"], r["n"])]
+        r["wilson_95_pc"] = wilson_percent(r["successes"], r["n"])
     result = {"task": args.task, "randomized": args.randomized, "steps": args.steps, "batch_size": args.batch_size,
               "n_action_steps": args.n_action_steps, "policy_args": args.policy_arg, "data": str(data),
               "eval_seed": args.eval_seed, **json.loads(timing.read_text()), "success": rates,

@@ -19,6 +19,13 @@ def test_sign_test_is_exact_and_two_sided():
     assert evidence.sign_test_p(1, 9) == evidence.sign_test_p(9, 1) == pytest.approx(2 * 11 / 1024)
 
 
+def test_wilson_bounds_print_as_whole_percents_rounded_once():
+    # 42/50 has an exact lower bound of 71.49%; a bound kept at one decimal (71.5) would print as 72
+    lo, hi = evidence.success_rate([True] * 42 + [False] * 8)["wilson_95_pc"]
+    assert f"{lo:.0f}-{hi:.0f}" == "71-92"
+    assert f"{evidence.success_rate([True] * 2 + [False] * 48)['wilson_95_pc'][1]:.0f}" == "13"
+
+
 def test_rows_name_real_presets_and_the_prior_row_reuses_a_trained_one():
     for name, row in evidence.ROWS.items():
         assert (row.preset is not None) + (row.policy_type is not None) + (row.eval_of is not None) == 1, name

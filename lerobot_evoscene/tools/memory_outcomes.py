@@ -59,7 +59,7 @@ def episode_outcome(policy, pre, post, env, seed: int) -> dict:
 
 def outcomes(checkpoint: Path, task: str, episodes: int, seed: int, events: str = "", resolution: int = 96,
              msaa_samples: int = 0, policy_args: dict | None = None) -> dict:
-    from lerobot_evoscene.tools.success_stats import wilson_interval
+    from lerobot_evoscene.tools.success_stats import wilson_percent
 
     policy, pre, post, env = load_replay(checkpoint, task, seed, events, resolution, msaa_samples, policy_args)
     rows = []
@@ -70,9 +70,8 @@ def outcomes(checkpoint: Path, task: str, episodes: int, seed: int, events: str 
     env.close()
 
     def rate(k: int, n: int) -> dict:
-        lo, hi = wilson_interval(k, n) if n else (0.0, 0.0)
         return {"k": k, "n": n, "pc": round(100 * k / n, 1) if n else None,
-                "wilson_95_pc": [round(100 * lo, 1), round(100 * hi, 1)]}
+                "wilson_95_pc": wilson_percent(k, n) if n else [0.0, 0.0]}
 
     right = [r for r in rows if r["went_for"] == r["answer"]]
     wrong = [r for r in rows if r["went_for"] not in (r["answer"], NONE)]

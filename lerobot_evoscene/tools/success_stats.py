@@ -21,6 +21,12 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def wilson_percent(successes: int, n: int) -> list[float]:
+    """The Wilson interval in percent, kept to two decimals: tables print it as whole percents, and a bound
+    stored at one decimal (71.486 -> 71.5) would round twice and land one point off (72, not 71)."""
+    return [round(100 * b, 2) for b in wilson_interval(successes, n)]
+
+
 def describe(successes: int, n: int) -> str:
     lo, hi = wilson_interval(successes, n)
     return f"{100 * successes / n:.0f}% ({successes}/{n}, 95% CI {100 * lo:.0f}-{100 * hi:.0f}%)"
