@@ -306,15 +306,13 @@ def _paired_cell(cells: list[dict], c: dict, row: str) -> dict | None:
 
 
 def report(out: Path, baseline: str = "baseline") -> dict:
-    from lerobot_evoscene.tools.success_stats import wilson_percent
-
     cells = [json.loads(f.read_text()) for f in sorted(out.glob("*/*/seed*/cell.json"))]
     rows = []
     for c in cells:
         t = c["eval"]["trained"]
-        k = sum(t["successes"])
-        entry = {"task": c["task"], "row": c["row"], "seed": c["seed"], "success_pc": round(100 * k / t["n"], 1),
-                 "wilson_95_pc": wilson_percent(k, t["n"]), "n": t["n"],
+        rate = success_rate(t["successes"])
+        entry = {"task": c["task"], "row": c["row"], "seed": c["seed"], "success_pc": rate["pc"],
+                 "wilson_95_pc": rate["wilson_95_pc"], "n": rate["n"],
                  "blind_pc": c["eval"]["blind"]["pc_success"], "chance_pc": round(100 * c["chance"], 1),
                  "train_min": round(c["train"]["train_wall_s"] / 60, 1), "updt_s": c["train"]["updt_s"],
                  "params": c["train"]["params"]}
@@ -365,16 +363,18 @@ def report(out: Path, baseline: str = "baseline") -> dict:
         if "vs_checkpoint_row" in r:
             v = r["vs_checkpoint_row"]
             print(f"{r['task']} / {r['row']} / seed {r['seed']} against {v['row']} (the same checkpoint): "
-                  + ", ".join(f"{titles.get(k, k)} {_paired(d)}" for k, d in v.items() if k != "row"))
+                  + ", ".join(f"{titles.get(k, k)} {paired_text(d)}" for k, d in v.items() if k != "row"))
     _print_dropout_and_donor(rows)
     return result
 
 
-def _rate(r: dict) -> str:
+def rate_text(r: dict) -> str:
+    """A success_rate as the tables print it: '84% (71-92)'."""
     return f"{r['pc']:.0f}% ({r['wilson_95_pc'][0]:.0f}-{r['wilson_95_pc'][1]:.0f})"
 
 
-def _paired(d: dict) -> str:
+def paired_text(d: dict) -> str:
+    """A paired_difference as the tables print it: '+8 pts (7/3, p=0.34)'."""
     return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, p={d['sign_test_p']:.2f})"
 
 
@@ -386,7 +386,7 @@ def _print_dropout_and_donor(rows: list[dict]) -> None:
         print("| task | row | seed | " + " | ".join(CONDITION_TITLES[k] for k in names) + " |")
         print("|---|---|---|" + "---|" * len(names))
         for r in dropped:
-            cells = [_rate(r["camera_dropout"][k]) if k in r["camera_dropout"] else "-" for k in names]
+            cells = [rate_text(r["camera_dropout"][k]) if k in r["camera_dropout"] else "-" for k in names]
             print(f"| {r['task']} | {r['row']} | {r['seed']} | " + " | ".join(cells) + " |")
     donors = [r for r in rows if "donor" in r]
     if donors:
@@ -398,8 +398,8 @@ def _print_dropout_and_donor(rows: list[dict]) -> None:
                 if name in r["donor"]:
                     d = r["donor"][name]
                     views = name.replace("view ", f"{r['donor']['view']} view ", 1) if name != "all views" else name
-                    print(f"| {r['task']} | {r['row']} | {r['seed']} | {views} | {_rate(d['own'])} | "
-                          f"{_rate(d['donor'])} | {_paired(d['own_vs_donor'])} |")
+                    print(f"| {r['task']} | {r['row']} | {r['seed']} | {views} | {rate_text(d['own'])} | "
+                          f"{rate_text(d['donor'])} | {paired_text(d['own_vs_donor'])} |")
 
 
 def parse_list(text: str, known: dict, what: str) -> list[str]:

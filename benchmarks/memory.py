@@ -214,8 +214,7 @@ def report(out: Path) -> dict:
     result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows), 1)}
     write_json(out / "report.json", result)
 
-    def pc(e):
-        return f"{e['pc']:.0f}% ({e['wilson_95_pc'][0]:.0f}-{e['wilson_95_pc'][1]:.0f})"
+    pc = evidence.rate_text
 
     def vs(r, key):
         d = r.get(key)

@@ -183,11 +183,10 @@ def main(argv: list[str] | None = None) -> None:
               "variants": {v: {"note": r.note, "train": train[v]} for v, r in VARIANTS.items()},
               "settings": table, "wall_s_this_run": round(time.time() - t0, 1)}
     write_json(out / "result.json", result)
-    def pc(r):
-        return f"{r['pc']:.0f}% ({r['wilson_95_pc'][0]:.0f}-{r['wilson_95_pc'][1]:.0f})"
+    pc = evidence.rate_text
 
     def diff(d):
-        return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, p={d['sign_test_p']:.2f})" if d else "-"
+        return evidence.paired_text(d) if d else "-"
 
     print("\n| setting | recurrent prior | every view dropped | cold prior | recurrent - cold | sampled - fixed "
           "| cold gap | carried gap | action gap |\n|---|---|---|---|---|---|---|---|---|")

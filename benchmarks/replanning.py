@@ -74,7 +74,6 @@ def calibrate(checkpoint: Path, task: str, randomized: bool, msaa: int, conds: d
 
 def main(argv: list[str] | None = None) -> None:
     from lerobot_evoscene.tools.lerobot_scripts import run_side_by_side
-    from lerobot_evoscene.tools.success_stats import wilson_percent
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", type=Path, help="required unless --report")
@@ -119,9 +118,8 @@ def main(argv: list[str] | None = None) -> None:
         run_side_by_side(jobs)
         for key, (_, log) in jobs.items():
             successes = evidence.read_successes(out / key)["successes"]
-            k, n = sum(successes), len(successes)
-            results[key] = {"pc": round(100 * k / n, 1), "wilson_95_pc": wilson_percent(k, n),
-                            "n": n, "successes": successes, "replans": log.read_text().count(REPLAN_LINE),
+            results[key] = {**evidence.success_rate(successes), "successes": successes,
+                            "replans": log.read_text().count(REPLAN_LINE),
                             "command": " ".join(str(c) for c in jobs[key][0])}
     summary = {"checkpoint": str(a.checkpoint), "task": a.task, "randomized": a.randomized,
                "threshold": threshold, "quantile": a.quantile, "conditions": {k: list(v) for k, v in conds.items()},
@@ -141,9 +139,8 @@ def print_table(summary: dict) -> None:
         off, on = summary["results"][f"{name}/off"], summary["results"][f"{name}/on"]
         cal = summary["calibration"][name]
         d = evidence.paired_difference(on["successes"], off["successes"])
-        print(f"| {name} | {off['pc']:.0f}% ({off['wilson_95_pc'][0]:.0f}-{off['wilson_95_pc'][1]:.0f}) | "
-              f"{on['pc']:.0f}% ({on['wilson_95_pc'][0]:.0f}-{on['wilson_95_pc'][1]:.0f}) | {d['diff_pc']:+.0f} pts "
-              f"({d['won']}/{d['lost']}, p={d['sign_test_p']:.2f}) | {on['replans']} | "
+        print(f"| {name} | {evidence.rate_text(off)} | {evidence.rate_text(on)} | {evidence.paired_text(d)} | "
+              f"{on['replans']} | "
               f"{cal['median']:.3f} / {cal['q90']:.3f} |")
     print(f"wall: {summary['wall_min']} min")
 
