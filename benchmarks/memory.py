@@ -259,7 +259,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=200, help="demonstrations to record when --data is not given")
     p.add_argument("--msaa-samples", type=int, default=0, help="render anti-aliasing, recording and evaluation")
     p.add_argument("--privileged-teacher", action="store_true",
-                   help="record with the simulator's full-scene teacher depth (occluders removed; beyond the paper)")
+                   help="record with the simulator's full-scene teacher depth (occluders removed, remember_side's named pad "
+                        "raised from the first step; beyond the paper)")
     p.add_argument("--init-from", default=None, choices=list(MODES),
                    help="start each mode's training from this mode's checkpoint of the same task and seed (a "
                         "curriculum, e.g. cue_visible); the cells are named <mode>_from_<init>")

@@ -110,6 +110,31 @@ def test_privileged_teacher_depth_sees_under_the_cover_and_the_cameras_do_not():
     env.close()
 
 
+def test_remember_side_privileged_teacher_sees_the_named_pad_raised_and_the_cameras_do_not():
+    """Through the delay (pads hidden) the privileged depth shows the cued pad as a puck, not the other one;
+    the normal teacher frame and the policy's pixels are those of a scene never rendered privileged."""
+    seed = 3
+    plain = EvoSceneFetchEnv("remember_side", resolution=RES)
+    plain_obs, _ = plain.reset(seed=seed)
+    env = EvoSceneFetchEnv("remember_side", resolution=RES)
+    obs, _ = env.reset(seed=seed)
+    task = env.task_obj
+    named, other = task.side_of[task.cue], next(s for s in task.pad_xy if s != task.side_of[task.cue])
+    top = TABLE_TOP_Z + task.raised_pad_half_height
+    for t in range(task.decision_step + 2):
+        seen, full = env.teacher_frame()["head"]["depth"], env.teacher_frame(privileged=True)["head"]["depth"]
+        rc_named = project(env, "head", [*task.pad_xy[named], top])
+        rc_other = project(env, "head", [*task.pad_xy[other], top])
+        assert full[rc_named] < seen[rc_named] - 0.01, f"step {t}: the named pad should stand out in depth"
+        assert full[rc_other] == seen[rc_other], f"step {t}: the other pad stays as the cameras see it"
+        np.testing.assert_array_equal(seen, plain.teacher_frame()["head"]["depth"])
+        for v in obs["pixels"]:
+            np.testing.assert_array_equal(obs["pixels"][v], plain_obs["pixels"][v])
+        obs, plain_obs = hold(env, 1), hold(plain, 1)
+    env.close()
+    plain.close()
+
+
 def test_remember_color_cue_vanishes_and_candidates_appear_at_the_decision():
     env = EvoSceneFetchEnv("remember_color", resolution=RES)
     obs, _ = env.reset(seed=2)

@@ -180,8 +180,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--msaa-samples", type=int, default=MSAA_SAMPLES,
                    help="anti-aliasing samples per pixel (0: about 2x faster; evaluate with the same --env.msaa_samples)")
     p.add_argument("--privileged-teacher", action="store_true",
-                   help="teacher depth from the simulator's full scene (occluders removed), so the Geometric Anchor's "
-                        "targets include occluded objects; this goes beyond the paper, whose teachers see the images")
+                   help="teacher depth from the simulator's full scene (occluders removed; remember_side: the pad the cue "
+                        "names raised from the first step), so the Geometric Anchor's and Scene Predictor's targets "
+                        "hold what the cameras lose; this goes beyond the paper, whose teachers see the images")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:

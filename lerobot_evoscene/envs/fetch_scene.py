@@ -330,6 +330,20 @@ class FetchScene(MujocoFetchEnv):
         finally:
             self.model.geom_rgba[geoms, 3] = alpha
 
+    @contextmanager
+    def raised(self, name: str, half_height: float):
+        """The scene with one marker shown as a puck of ``half_height`` (its top that far above the table), for
+        the duration: a flat disc is invisible to depth. Its size and visibility are restored after."""
+        (geom,) = self._geoms(name)
+        size, alpha = self.model.geom_size[geom].copy(), self.model.geom_rgba[geom, 3]
+        self.model.geom_size[geom, 1] = half_height
+        self.model.geom_rgba[geom, 3] = self._shown_alpha[geom]
+        try:
+            yield
+        finally:
+            self.model.geom_size[geom] = size
+            self.model.geom_rgba[geom, 3] = alpha
+
     def object_xy(self, name: str) -> np.ndarray:
         self._check_object(name)
         if self._is_block(name):

@@ -163,11 +163,13 @@ class EvoSceneFetchEnv(gym.Env):
 
         Conventions are documented in ``lerobot_evoscene.data.keys``. ``privileged``: the depth is rendered from
         the simulator's full scene, without the occluder an ``occlude`` event dropped, so what lies under it
-        (still there, unseen by the policy's cameras) shows in the teacher's depth.
+        (still there, unseen by the policy's cameras) shows in the teacher's depth, and with what the task's
+        ``privileged_scene`` adds (remember_side: the pad the cue names, raised, from the first step).
         """
         data = self.scene.data
         occluded = privileged and OCCLUDER in self.scene.spec.object_names()
-        with self.scene.without(OCCLUDER) if occluded else nullcontext():
+        with self.scene.without(OCCLUDER) if occluded else nullcontext(), \
+                self.task_obj.privileged_scene(self.scene) if privileged else nullcontext():
             depth = {v: self.camera.depth(data, v) for v in VIEWS}
         return {
             v: {

@@ -8,6 +8,7 @@ to import.
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,6 +75,11 @@ class Task:
     def events(self) -> tuple[Event, ...]:
         """The task's own scheduled events for the episode laid out by the last ``reset``."""
         return ()
+
+    def privileged_scene(self, scene):
+        """A context in which ``scene`` shows what the privileged teacher sees beyond the cameras (the
+        simulator's hidden facts); the cameras never render inside it. Nothing here by default."""
+        return nullcontext()
 
     timeline_point_names: tuple[str, ...] = ()  # what ``timeline_points`` returns, known before any reset
 
@@ -363,6 +369,7 @@ class RememberSideTask(MemoryTask):
     lamp_radius = 0.06
     pad_xy = {"left": GRIP_START_XY + [0.04, 0.17], "right": GRIP_START_XY + [0.04, -0.17]}
     side_of = {"red": "left", "blue": "right"}
+    raised_pad_half_height = 0.015  # the privileged teacher's puck: 1.5 cm above the table
 
     def scene_spec(self):
         from lerobot_evoscene.envs.fetch_scene import Lamp, Marker, SceneSpec
@@ -384,6 +391,11 @@ class RememberSideTask(MemoryTask):
 
     def episode_facts(self):
         return {**super().episode_facts(), "cue": self.cue, "side": self.side_of[self.cue]}
+
+    def privileged_scene(self, scene):
+        # The hidden fact is a colour, which depth cannot carry: the privileged teacher sees the pad the cue
+        # names, from the first step on, as a puck (the other pad stays as the cameras show it).
+        return scene.raised(f"pad_{self.side_of[self.cue]}", self.raised_pad_half_height)
 
     def pad_target(self, side: str) -> np.ndarray:
         return np.array([*self.pad_xy[side], self.reach_height])
