@@ -369,7 +369,10 @@ class RememberSideTask(MemoryTask):
     lamp_radius = 0.06
     pad_xy = {"left": GRIP_START_XY + [0.04, 0.17], "right": GRIP_START_XY + [0.04, -0.17]}
     side_of = {"red": "left", "blue": "right"}
-    raised_pad_half_height = 0.015  # the privileged teacher's puck: 1.5 cm above the table
+    # The privileged teacher's post on the named pad, 15 cm above the table: a 1.5 cm puck moved the layer-normed
+    # 3D target by 0.0025 per value (0.05 in the token it moves most) and was not carried (memory README,
+    # variant 13); this moves it by 0.019 (0.28).
+    raised_pad_half_height = 0.15
 
     def scene_spec(self):
         from lerobot_evoscene.envs.fetch_scene import Lamp, Marker, SceneSpec
@@ -394,7 +397,7 @@ class RememberSideTask(MemoryTask):
 
     def privileged_scene(self, scene):
         # The hidden fact is a colour, which depth cannot carry: the privileged teacher sees the pad the cue
-        # names, from the first step on, as a puck (the other pad stays as the cameras show it).
+        # names, from the first step on, as a post (the other pad stays as the cameras show it).
         return scene.raised(f"pad_{self.side_of[self.cue]}", self.raised_pad_half_height)
 
     def pad_target(self, side: str) -> np.ndarray:
