@@ -1,6 +1,7 @@
 """Does the teacher's 3D target at occluded_reach's decision step say where the covered marker lies?
 
     python benchmarks/privileged_teacher_probe.py [--episodes 240] [--heights 0.0005,0.015]
+    python benchmarks/privileged_teacher_probe.py --task remember_side --episodes 40 --heights 0.015,0.05,0.15
 
 For each marker half-height (0.0005 m: a flat disc; 0.015 m: the task's puck), renders `--episodes` Rand
 episodes of occluded_reach up to the decision step (the arm held still, as the expert holds it; the cover
@@ -76,6 +77,33 @@ def marker_effect(d: dict[str, torch.Tensor]) -> tuple[float, float]:
     return float(per_token.mean()), float(per_token.max(1).values.mean())
 
 
+def named_pad_effect(half_height: float, episodes: int, seed: int) -> tuple[float, float]:
+    """remember_side: how much the privileged teacher's post on the named pad moves the layer-normed 3D target
+    at the first delay step (the lamp just out, pads hidden), against the cameras' target of the same frame:
+    the mean |difference| per target value, and in the token it moves most (averaged over episodes)."""
+    from lerobot_evoscene.configuration_evoscene import EvoSceneConfig
+    from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
+    from lerobot_evoscene.envs.tasks import RememberSideTask
+    from lerobot_evoscene.model.scene_prefix import standardize
+    from lerobot_evoscene.teachers.base import TeacherGrid, make_teacher
+
+    teacher = make_teacher("sim_geometry", TeacherGrid.from_config(EvoSceneConfig()))
+    task = RememberSideTask()
+    task.raised_pad_half_height = half_height
+    env = EvoSceneFetchEnv(task=task, randomized=True)
+    means, most = [], []
+    for s in range(seed, seed + episodes):
+        env.reset(seed=s)
+        for _ in range(env.task_obj.cue_steps + 1):
+            env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+        diff = (standardize(scene_targets(teacher, env, True)) - standardize(scene_targets(teacher, env, False)))
+        per_token = diff.abs().mean(-1).flatten()
+        means.append(float(per_token.mean()))
+        most.append(float(per_token.max()))
+    env.close()
+    return float(np.mean(means)), float(np.mean(most))
+
+
 def probe_error_cm(x: np.ndarray, y: np.ndarray, train_frac: float = 0.75) -> tuple[float, float]:
     """Held-out mean Euclidean error (cm) of scene_probe's ridge probe x -> y (one sample per episode, its
     strength picked on held-out training episodes), and the error of predicting the training mean."""
@@ -92,7 +120,18 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", type=int, default=240)
     p.add_argument("--heights", default="0.0005,0.015", help="marker half-heights in metres, comma-separated")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--task", default="occluded_reach", choices=["occluded_reach", "remember_side"],
+                   help="remember_side: only the named pad's effect on the target, for each post half-height")
     a = p.parse_args(argv)
+    if a.task == "remember_side":
+        print(f"remember_side Rand, {a.episodes} episodes, the first delay step: the privileged post on the named "
+              "pad against the cameras' target")
+        print("| post half-height | effect on the layer-normed target: mean per value | in the most-moved token |")
+        print("|---|---|---|")
+        for h in map(float, a.heights.split(",")):
+            mean, most = named_pad_effect(h, a.episodes, a.seed)
+            print(f"| {h:g} m | {mean:.4f} | {most:.3f} |")
+        return
     print(f"occluded_reach Rand, {a.episodes} episodes, features at the decision step; "
           f"probe: ridge, {int(a.episodes * 0.75)} train / {a.episodes - int(a.episodes * 0.75)} held out")
     print("| marker half-height | teacher depth | held-out error (cm) | predicting the mean (cm) | marker's effect on "
