@@ -111,7 +111,7 @@ def test_privileged_teacher_depth_sees_under_the_cover_and_the_cameras_do_not():
 
 
 def test_remember_side_privileged_teacher_sees_the_named_pad_raised_and_the_cameras_do_not():
-    """Through the delay (pads hidden) the privileged depth shows the cued pad as a puck, not the other one;
+    """Through the delay (pads hidden) the privileged depth shows the cued pad as a post, not the other one;
     the normal teacher frame and the policy's pixels are those of a scene never rendered privileged."""
     seed = 3
     plain = EvoSceneFetchEnv("remember_side", resolution=RES)
@@ -119,7 +119,7 @@ def test_remember_side_privileged_teacher_sees_the_named_pad_raised_and_the_came
     env = EvoSceneFetchEnv("remember_side", resolution=RES)
     obs, _ = env.reset(seed=seed)
     task = env.task_obj
-    named, other = task.side_of[task.cue], next(s for s in task.pad_xy if s != task.side_of[task.cue])
+    named, other = task.answer(), next(s for s in task.pad_xy if s != task.answer())
     top = TABLE_TOP_Z + task.raised_pad_half_height
     for t in range(task.decision_step + 2):
         seen, full = env.teacher_frame()["head"]["depth"], env.teacher_frame(privileged=True)["head"]["depth"]
