@@ -165,6 +165,13 @@ class EvoSceneConfig(PreTrainedConfig):
 
     # --- flow matching ------------------------------------------------------------------------------
     num_inference_steps: int = 10  # Euler steps
+    # Scale of the noise the scene tokens are integrated from wherever a scene is written back as a prior: at
+    # inference, in the warm training prior (the deployed path) and in BPTT's write-back. 1.0 is the paper's
+    # draw. The scene target z_0 = LN(ŝ) is one value per observation, not a distribution, so a draw only
+    # adds error to what is carried: 0 integrates from the noise's mean, a write-back that is a function of
+    # the prefix alone (benchmarks/results/memory/README.md, variant 14). Training's flow-matching noise and
+    # the actions' noise are not scaled.
+    scene_noise_scale: float = 1.0
     time_sampling: str = "uniform"  # the paper samples τ ~ U[0,1]; "beta" is the pi0.5 recipe
     min_period: float = 4e-3
     max_period: float = 4.0
@@ -300,6 +307,9 @@ class EvoSceneConfig(PreTrainedConfig):
                 "`vlm_hidden_size` must be divisible by `vlm_num_heads`, and `vlm_num_heads` by "
                 f"`vlm_num_kv_heads` (got {self.vlm_hidden_size}, {self.vlm_num_heads}, {self.vlm_num_kv_heads})."
             )
+        if self.scene_noise_scale < 0:
+            raise EvoSceneConfigError(f"`scene_noise_scale` must be >= 0 (1.0: the paper's draw; 0: the noise's "
+                                      f"mean), got {self.scene_noise_scale}.")
         for w in ("lambda_geo", "lambda_rep", "lambda_pred", "lambda_scene_fm"):
             if getattr(self, w) < 0:
                 raise EvoSceneConfigError(f"`{w}` must be >= 0, got {getattr(self, w)}.")

@@ -142,7 +142,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         cfg = self.config
         a = torch.randn(b, cfg.chunk_size, self.action_dim, device=device)
         z = torch.randn(b, self.model.num_scene_frames, cfg.n_prior_slots, self.model.hidden_size, device=device)
-        return a, z
+        return a, z * cfg.scene_noise_scale
 
     def reseed_training_noise(self, seed: int) -> None:
         """Restart the stream of training τ and noises (tests, reproducible experiments)."""
@@ -318,7 +318,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         _, a_noise, z_noise, _, _ = self._draw_training_noise(batch or {}, b, inp.state.device,
                                                               self.model.num_scene_frames)
         with torch.no_grad():
-            _, scene = self._sample(prev, cold, noise=(a_noise, z_noise))
+            _, scene = self._sample(prev, cold, noise=(a_noise, z_noise * self.config.scene_noise_scale))
         warm = scene[:, self.handed_on_key_frame]
         return torch.where(inp.prev_is_pad[:, None, None], cold, warm), {}
 

@@ -74,7 +74,7 @@ def write_back(policy, prefix, inp, call: dict) -> Tensor:
     def velocity(a, z, tau):
         return policy.model.velocity(prefix, inp.state, z, a, tau)
 
-    _, scene = euler_integrate(velocity, a_noise, z_noise, steps)
+    _, scene = euler_integrate(velocity, a_noise, z_noise * cfg.scene_noise_scale, steps)
     return scene[:, policy.handed_on_key_frame]
 
 

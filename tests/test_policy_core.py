@@ -203,6 +203,18 @@ def test_warm_prior_training_uses_previous_frame_and_cold_first_chunk():
     loss.backward()
 
 
+def test_warm_prior_with_scene_noise_scale_zero_is_the_same_for_every_noise_draw():
+    priors = {}
+    for scale in (0.0, 1.0):
+        p = build(train_prior_mode="warm", scene_noise_scale=scale)
+        inp = p._inputs(make_batch(p.config, b=2, time_steps=2), training=True)
+        for seed in (1, 2):
+            p.reseed_training_noise(seed)
+            priors[scale, seed] = p._training_prior(inp)[0]
+    torch.testing.assert_close(priors[0.0, 1], priors[0.0, 2])
+    assert not torch.allclose(priors[1.0, 1], priors[1.0, 2])
+
+
 def test_scene_tokens_off_is_a_stateless_baseline():
     from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
 

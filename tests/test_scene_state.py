@@ -212,3 +212,21 @@ def test_last_chunk_reports_how_far_the_observation_moved_the_prior():
     assert policy.last_chunk_info["executed_steps"] == policy.config.n_action_steps
     policy.reset()
     assert policy.last_chunk_info["prior_mismatch"] is None
+
+
+@torch.no_grad()
+def test_scene_noise_scale_zero_makes_the_written_back_prior_a_function_of_the_observation():
+    """With scene_noise_scale=0 the carried prior no longer depends on the noise draw; the actions still do, and
+    the default keeps the paper's draw (priors differ between draws)."""
+    for scale, same_prior in ((0.0, True), (1.0, False)):
+        p = build(n_action_steps=5, scene_noise_scale=scale)
+        priors, actions = [], []
+        for seed in (1, 2):
+            p.reset()
+            torch.manual_seed(seed)
+            actions.append(p.predict_action_chunk(obs(p, 1)))
+            priors.append(p.scene_prior.clone())
+        assert torch.equal(priors[0], priors[1]) is same_prior
+        assert not torch.allclose(actions[0], actions[1])
+    with pytest.raises(ValueError, match="scene_noise_scale"):
+        tiny_config(scene_noise_scale=-1.0)

@@ -145,3 +145,20 @@ def test_bad_settings_and_batches_are_refused():
     p = build()
     with pytest.raises(EvoSceneInputError, match="observation_delta_indices"):
         p.forward(make_batch(p.config, b=2))  # one frame, one chunk: not an unroll
+
+
+@pytest.mark.parametrize("write_back_mode", ["one_step", "euler"])
+def test_scene_noise_scale_zero_makes_the_write_back_independent_of_the_noise_draw(write_back_mode):
+    handed = {}
+    for scale in (0.0, 1.0):
+        p = build(bptt_write_back=write_back_mode, scene_noise_scale=scale)
+        batch = window(p.config, [10, 20], [0, 0])
+        call, _ = split_calls(batch, p.config)[0]
+        inp = p._inputs(call, training=True)
+        with torch.no_grad():
+            prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, p.model.first_chunk_prior(2))
+            for seed in (3, 4):
+                p.reseed_training_noise(seed)
+                handed[scale, seed] = write_back(p, prefix, inp, call)
+    torch.testing.assert_close(handed[0.0, 3], handed[0.0, 4])
+    assert not torch.allclose(handed[1.0, 3], handed[1.0, 4])
