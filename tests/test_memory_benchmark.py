@@ -128,7 +128,9 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
     # What the carried scene holds of the cue at three calls: held-out accuracy of a probe on frozen states.
     from lerobot_evoscene.tools.cue_probe import CALLS, cue_probe
 
-    probe = cue_probe(folder / "train" / "checkpoints" / "last" / "pretrained_model", "remember_side", 10, 5000)
+    probe = cue_probe(folder / "train" / "checkpoints" / "last" / "pretrained_model", "remember_side", 10, 5000,
+                      policy_args={"scene_noise_scale": "0"})
+    assert probe["policy_args"] == {"scene_noise_scale": "0", "prior_mode": "recurrent"}
     assert probe["episodes"] == 10 and 50.0 <= probe["majority_answer_pc"] <= 100.0
     assert set(probe["held_out_episodes"]) == set(probe["held_out_pc"]) == set(probe["subset_majority_answer_pc"])
     # The first delay and decision calls always have a carried prior; a one-period cue's last call does not.
@@ -139,3 +141,17 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
 def test_init_from_needs_that_checkpoint(tmp_path):
     with pytest.raises(SystemExit, match="run that mode first"):
         memory.main(["--out", str(tmp_path), "--modes", "bptt", "--init-from", "cue_visible", "--data", str(tmp_path)])
+
+
+def test_policy_args_are_read_as_their_fields_types():
+    from lerobot_evoscene.tools.memory_replay import _cast_like, policy_overrides
+
+    args = policy_overrides(["scene_noise_scale=0", "prior_mode=cold", "donor_view=", "num_inference_steps=4"])
+    assert args == {"scene_noise_scale": "0", "prior_mode": "cold", "donor_view": "", "num_inference_steps": "4"}
+    assert _cast_like(1.0, "0") == 0.0 and isinstance(_cast_like(1.0, "0"), float)
+    assert _cast_like(10, "4") == 4 and _cast_like("recurrent", "cold") == "cold"
+    assert _cast_like(True, "false") is False and _cast_like(False, "1") is True
+    with pytest.raises(SystemExit, match="not a bool"):
+        _cast_like(True, "maybe")
+    with pytest.raises(SystemExit, match="FIELD=VALUE"):
+        policy_overrides(["scene_noise_scale"])

@@ -16,7 +16,7 @@ frozen states of some episodes and read on the others (5 folds over episodes); i
 the majority answer's rate says how much of the cue each state still holds. Nothing is trained in the policy.
 
     python -m lerobot_evoscene.tools.cue_probe --checkpoint CKPT --task remember_side --episodes 80 \
-        --seed 5000 --out cue_probe.json [--events "show:cue@cue"]
+        --seed 5000 --out cue_probe.json [--events "show:cue@cue"] [--policy-arg scene_noise_scale=0]
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay  # noqa: E402  (MUJOCO_GL first)
+# MUJOCO_GL is set first.
+from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay, policy_overrides  # noqa: E402
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 CALLS = ("last_cue_call", "first_delay_call", "decision_call")
@@ -81,11 +82,12 @@ def held_out_accuracy(x: np.ndarray, labels: np.ndarray, seed: int = 0) -> float
 
 
 def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str = "", resolution: int = 96,
-              msaa_samples: int = 0) -> dict:
+              msaa_samples: int = 0, policy_args: dict | None = None) -> dict:
     # What is probed is the carried prior, whatever the checkpoint deploys with; the task re-observes when
     # the policy does, so the three calls fall on the task's timeline.
+    policy_args = {**(policy_args or {}), "prior_mode": "recurrent"}
     policy, pre, post, env = load_replay(checkpoint, task, seed, events, resolution, msaa_samples,
-                                         {"prior_mode": "recurrent"}, match_policy_period=True)
+                                         policy_args, match_policy_period=True)
     if not policy.config.scene_tokens:
         env.close()
         raise ValueError(f"{checkpoint} has no scene tokens (scene_tokens=false): nothing is carried to probe.")
@@ -96,6 +98,7 @@ def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str
             print(f"episode {i + 1}/{episodes}", flush=True)
     env.close()
     result = {"checkpoint": str(checkpoint), "task": task, "episodes": episodes, "seed": seed, "events": events,
+              "policy_args": policy_args,
               "success_pc": round(100 * float(np.mean([r["success"] for r in rows])), 1),
               "majority_answer_pc": majority_pc([r["answer"] for r in rows]), "folds": FOLDS, "held_out_pc": {},
               "held_out_episodes": {}, "subset_majority_answer_pc": {}}
@@ -127,7 +130,8 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
     if a.episodes < 2 * FOLDS:
         p.error(f"--episodes {a.episodes}: the probe holds out a fifth of the episodes; give at least {2 * FOLDS}.")
-    r = cue_probe(a.checkpoint, a.task, a.episodes, a.seed, a.events, msaa_samples=a.msaa_samples)
+    r = cue_probe(a.checkpoint, a.task, a.episodes, a.seed, a.events, msaa_samples=a.msaa_samples,
+                  policy_args=policy_overrides(a.policy_arg))
     print(f"success {r['success_pc']}%; majority answer {r['majority_answer_pc']}% of {r['episodes']} episodes")
     for k, v in r["held_out_pc"].items():
         print(f"  {k:24s} held-out cue accuracy {v:.1f}% of {r['held_out_episodes'][k]} episodes "

@@ -21,7 +21,8 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay  # noqa: E402  (MUJOCO_GL first)
+# MUJOCO_GL is set first.
+from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay, policy_overrides  # noqa: E402
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 NONE = "none"  # went for no candidate
@@ -92,18 +93,10 @@ def outcomes(checkpoint: Path, task: str, episodes: int, seed: int, events: str 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_replay_args(p, episodes=50)
-    p.add_argument("--policy-arg", action="append", default=[], metavar="FIELD=VALUE",
-                   help="a policy config override, e.g. prior_mode=cold")
     p.add_argument("--out", type=Path, default=None)
     a = p.parse_args(argv)
-    overrides = {}
-    for item in a.policy_arg:
-        if "=" not in item:
-            raise SystemExit(f"--policy-arg {item!r}: write FIELD=VALUE, e.g. prior_mode=cold.")
-        k, v = item.split("=", 1)
-        overrides[k] = v
     result = outcomes(a.checkpoint, a.task, a.episodes, a.seed, a.events, msaa_samples=a.msaa_samples,
-                      policy_args=overrides)
+                      policy_args=policy_overrides(a.policy_arg))
     summary = {k: v for k, v in result.items() if k != "episodes"}
     print(json.dumps(summary, indent=2))
     if a.out:

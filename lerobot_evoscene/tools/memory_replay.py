@@ -17,6 +17,30 @@ def add_replay_args(p: argparse.ArgumentParser, episodes: int) -> None:
     p.add_argument("--seed", type=int, default=5000)
     p.add_argument("--events", default="", help="the env's event schedule, as --env.events")
     p.add_argument("--msaa-samples", type=int, default=0)
+    p.add_argument("--policy-arg", action="append", default=[], metavar="FIELD=VALUE",
+                   help="a policy config override, e.g. prior_mode=cold or scene_noise_scale=0 (repeatable)")
+
+
+def policy_overrides(items: list[str]) -> dict[str, str]:
+    """--policy-arg FIELD=VALUE items -> {field: value}; load_replay casts each to its field's type."""
+    overrides = {}
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"--policy-arg {item!r}: write FIELD=VALUE, e.g. prior_mode=cold.")
+        k, v = item.split("=", 1)
+        overrides[k] = v
+    return overrides
+
+
+def _cast_like(current, value):
+    """A command-line string as the type of the field's current value (bool, int, float; else as given)."""
+    if not isinstance(value, str) or isinstance(current, str) or current is None:
+        return value
+    if isinstance(current, bool):
+        if value.lower() not in ("true", "false", "1", "0"):
+            raise SystemExit(f"--policy-arg: {value!r} is not a bool; write true or false.")
+        return value.lower() in ("true", "1")
+    return type(current)(value) if isinstance(current, (int, float)) else value
 
 
 def load_replay(checkpoint: Path, task: str, seed: int, events: str = "", resolution: int = 96,
@@ -36,7 +60,7 @@ def load_replay(checkpoint: Path, task: str, seed: int, events: str = "", resolu
     for field, value in (policy_args or {}).items():
         if not hasattr(config, field):
             raise SystemExit(f"--policy-arg {field}: the checkpoint's config has no such field.")
-        setattr(config, field, value)
+        setattr(config, field, _cast_like(getattr(config, field), value))
     policy = EvoScenePolicy.from_pretrained(checkpoint, config=config)
     policy.eval()
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
