@@ -136,6 +136,9 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
     # The first delay and decision calls always have a carried prior; a one-period cue's last call does not.
     assert {f"{c}.{s}" for c in CALLS[1:] for s in ("prior", "s_p")} <= set(probe["held_out_pc"])
     assert all(0.0 <= v <= 100.0 for v in probe["held_out_pc"].values())
+    # Remember_side Rand's delay is 2-4 periods: the later delay calls are the 2nd to the 4th.
+    later = {k.split(".")[0] for k in probe["held_out_episodes"]} - set(CALLS)
+    assert later <= {"delay_call_2", "delay_call_3", "delay_call_4"}
 
 
 def test_init_from_needs_that_checkpoint(tmp_path):

@@ -9,6 +9,7 @@ written-back scene) and the corrected scene s_p:
 
 - `last_cue_call`: the last call whose observation shows the cue;
 - `first_delay_call`: the next one; its prior was written back by a call that saw the cue;
+- `delay_call_2`, ...: the delay's later calls, in the episodes whose delay has them;
 - `decision_call`: the call that sees the candidates appear; its prior has come through the whole delay.
 
 At each, a linear probe (ridge on one-hot answers, strength chosen on held-out episodes) is fitted on the
@@ -47,8 +48,11 @@ def episode_states(policy, pre, post, env, seed: int) -> dict:
     if task.period != period:
         raise ValueError(f"the task re-observes every {task.period} steps, the policy every {period}; "
                          f"evaluate with --env.reobserve_steps={period}.")
-    at = {task.cue_steps - period: "last_cue_call", task.cue_steps: "first_delay_call",
-          task.decision_step: "decision_call"}
+    # Every call of the delay too (delay_call_2, ...; as many as the episode's delay has), to see at which
+    # write-back the cue goes.
+    at = {task.cue_steps - period: "last_cue_call", task.decision_step: "decision_call"}
+    for j, step in enumerate(range(task.cue_steps, task.decision_step, period)):
+        at[step] = "first_delay_call" if j == 0 else f"delay_call_{j + 1}"
     policy.reset()
     kept, success = {}, False
     for step in range(env.unwrapped._max_episode_steps):
@@ -102,7 +106,9 @@ def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str
               "success_pc": round(100 * float(np.mean([r["success"] for r in rows])), 1),
               "majority_answer_pc": majority_pc([r["answer"] for r in rows]), "folds": FOLDS, "held_out_pc": {},
               "held_out_episodes": {}, "subset_majority_answer_pc": {}}
-    for call in CALLS:
+    later_delay = sorted({c for r in rows for c in r["states"] if c not in CALLS},
+                         key=lambda c: int(c.rsplit("_", 1)[1]))
+    for call in (*CALLS[:2], *later_delay, CALLS[2]):
         for state in ("prior", "s_p"):
             # Episodes without this state drop out of its probe only: a one-period cue's last call has no prior
             # before it, and an episode that ended early (a touch) has no later calls.
