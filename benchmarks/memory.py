@@ -67,6 +67,9 @@ MODES: dict[str, Mode] = {
                  note="3 calls unrolled, gradient through a one-step write-back"),
     "bptt_span": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_write_back=one_step"), spans_task=True,
                       note="the task's cue-to-decision span of calls unrolled (decision_span), one-step write-back"),
+    "chain_span": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_write_back=deployed"), spans_task=True,
+                       note="the task's cue-to-decision span of calls, each trained from the prior the deployed "
+                            "chain hands it (no gradient through the chain)"),
     "bptt_euler": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_chunks=3",
                         "--policy.bptt_write_back=euler"),
                        note="3 calls unrolled, gradient through all Euler steps of the write-back"),

@@ -19,7 +19,7 @@ from lerobot_evoscene.prior_donor import PRIOR_SOURCES
 BACKBONE_FAMILIES = ("qwen2_5_vl",)
 PRIOR_MODES = ("recurrent", "cold")
 TRAIN_PRIOR_MODES = ("cold", "warm", "stored", "bptt")
-BPTT_WRITE_BACKS = ("one_step", "euler")
+BPTT_WRITE_BACKS = ("one_step", "euler", "deployed")
 TIME_SAMPLINGS = ("uniform", "beta")
 DTYPES = ("float32", "bfloat16")
 KEYPOINT_ROUTES = ("prefix", "state", "both")
@@ -84,7 +84,9 @@ class EvoSceneConfig(PreTrainedConfig):
     train_prior_mode: str = "cold"
     bptt_chunks: int = 3
     # How the unrolled write-back ẑ^(k_K) is computed with its gradient: "one_step" one Euler step from noise,
-    # "euler" all num_inference_steps steps (the deployed integration).
+    # "euler" all num_inference_steps steps (the deployed integration). "deployed": the deployed integration
+    # without a gradient, so each call trains from the prior the deployed chain hands it (a burn-in over the
+    # unroll; no backward through the chain).
     bptt_write_back: str = "one_step"
     # Early re-planning (lerobot_evoscene/replanning.py, beyond the paper): > 0 re-observes at the key frames inside
     # the executed horizon and drops the queue when the prior mismatch exceeds this value. 0: off.

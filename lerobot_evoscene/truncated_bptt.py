@@ -8,7 +8,9 @@ modes cannot reward: keeping what the camera no longer shows.
 
 The write-back's gradient (`bptt_write_back`):
   - "one_step": a single Euler step from pure noise, ẑ = ε - v_z(ε, τ=1): one extra expert pass per call;
-  - "euler": all num_inference_steps steps of the deployed integration, each with its graph.
+  - "euler": all num_inference_steps steps of the deployed integration, each with its graph;
+  - "deployed": the same integration without a graph. No gradient crosses calls; each call trains from the
+    prior the deployed chain hands it, so a prefix learns what to keep from priors that dark calls wrote.
 The prefix pass is shared with the call's loss either way. The unroll's first call starts from the scene the
 previous unroll of that episode handed on (a ScenePriorStore, one pass stale, no gradient; cold at the episode
 start), so the carried chain is not cut at W calls. Calls past the episode end carry no loss.
@@ -74,7 +76,8 @@ def write_back(policy, prefix, inp, call: dict) -> Tensor:
     def velocity(a, z, tau):
         return policy.model.velocity(prefix, inp.state, z, a, tau)
 
-    _, scene = euler_integrate(velocity, a_noise, z_noise * cfg.scene_noise_scale, steps)
+    with torch.no_grad() if cfg.bptt_write_back == "deployed" else nullcontext():
+        _, scene = euler_integrate(velocity, a_noise, z_noise * cfg.scene_noise_scale, steps)
     return scene[:, policy.handed_on_key_frame]
 
 

@@ -126,6 +126,26 @@ def test_euler_write_back_is_the_deployed_prior():
     torch.testing.assert_close(handed, scene[:, p.handed_on_key_frame])
 
 
+def test_deployed_write_back_is_the_deployed_prior_without_a_gradient():
+    """"deployed": each call trains from the deployed chain's prior, and no loss reaches an earlier frame."""
+    p = build(bptt_write_back="deployed")
+    grad, _ = last_call_pixel_grad(p)
+    assert grad[:, 0].abs().sum() == 0 and grad[:, 1].abs().sum() == 0 and grad[:, 2].abs().sum() > 0
+    batch = window(p.config, [10, 20], [0, 0])
+    call, _ = split_calls(batch, p.config)[0]
+    inp = p._inputs(call, training=True)
+    prior = p.model.first_chunk_prior(2)
+    prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior)
+    p.reseed_training_noise(3)
+    handed = write_back(p, prefix, inp, call)
+    assert not handed.requires_grad
+    p.reseed_training_noise(3)
+    _, a_noise, z_noise, _, _ = p._draw_training_noise(call, 2, "cpu", p.model.num_scene_frames)
+    with torch.no_grad():
+        _, scene = p._sample(inp, prior, noise=(a_noise, z_noise))
+    torch.testing.assert_close(handed, scene[:, p.handed_on_key_frame])
+
+
 def test_the_next_unroll_starts_from_what_the_last_one_handed_on(tmp_path):
     p = build()
     p.forward(window(p.config, [10], [0]))
