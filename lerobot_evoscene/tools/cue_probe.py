@@ -88,7 +88,7 @@ def held_out_accuracy(x: np.ndarray, labels: np.ndarray, seed: int = 0) -> float
 def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str = "", resolution: int = 96,
               msaa_samples: int = 0, policy_args: dict | None = None) -> dict:
     # What is probed is the carried prior, whatever the checkpoint deploys with; the task re-observes when
-    # the policy does, so the three calls fall on the task's timeline.
+    # the policy does, so the probed calls fall on the task's timeline.
     policy_args = {**(policy_args or {}), "prior_mode": "recurrent"}
     policy, pre, post, env = load_replay(checkpoint, task, seed, events, resolution, msaa_samples,
                                          policy_args, match_policy_period=True)
