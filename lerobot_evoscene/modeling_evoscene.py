@@ -167,6 +167,12 @@ class EvoScenePolicy(PreTrainedPolicy):
         offsets = sampled_offsets(rest.pop(0), cfg.num_key_frames) if key_frames else None
         return u, a_noise, z_noise, shift, offsets
 
+    def _write_back_noise(self, batch: dict, b: int, device) -> tuple[Tensor, Tensor]:
+        """The training noises a written-back scene is integrated from (warm prior, BPTT): the sample's action
+        and scene noise, the scene's scaled by scene_noise_scale as at inference."""
+        _, a_noise, z_noise, _, _ = self._draw_training_noise(batch, b, device, self.model.num_scene_frames)
+        return a_noise, z_noise * self.config.scene_noise_scale
+
     def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False,
                 action_guidance=None, with_prefix: bool = False, prefix=None):
         b, device = inp.batch_size, inp.state.device
@@ -315,10 +321,9 @@ class EvoScenePolicy(PreTrainedPolicy):
         # Warm prior: run the deployed path (no grad) on frame t-P; the first chunk of an episode stays cold.
         prev = ModelInputs(images=inp.prev_images, state=inp.prev_state, lang_tokens=inp.lang_tokens,
                            lang_mask=inp.lang_mask)
-        _, a_noise, z_noise, _, _ = self._draw_training_noise(batch or {}, b, inp.state.device,
-                                                              self.model.num_scene_frames)
+        noise = self._write_back_noise(batch or {}, b, inp.state.device)
         with torch.no_grad():
-            _, scene = self._sample(prev, cold, noise=(a_noise, z_noise * self.config.scene_noise_scale))
+            _, scene = self._sample(prev, cold, noise=noise)
         warm = scene[:, self.handed_on_key_frame]
         return torch.where(inp.prev_is_pad[:, None, None], cold, warm), {}
 

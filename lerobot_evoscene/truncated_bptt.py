@@ -70,14 +70,14 @@ def write_back(policy, prefix, inp, call: dict) -> Tensor:
     """(B, N_prior, D) scene this call hands to the next, with its graph: ẑ at the key frame P actions on."""
     cfg = policy.config
     b, device = inp.batch_size, inp.state.device
-    _, a_noise, z_noise, _, _ = policy._draw_training_noise(call, b, device, policy.model.num_scene_frames)
+    a_noise, z_noise = policy._write_back_noise(call, b, device)
     steps = 1 if cfg.bptt_write_back == "one_step" else cfg.num_inference_steps
 
     def velocity(a, z, tau):
         return policy.model.velocity(prefix, inp.state, z, a, tau)
 
     with torch.no_grad() if cfg.bptt_write_back == "deployed" else nullcontext():
-        _, scene = euler_integrate(velocity, a_noise, z_noise * cfg.scene_noise_scale, steps)
+        _, scene = euler_integrate(velocity, a_noise, z_noise, steps)
     return scene[:, policy.handed_on_key_frame]
 
 

@@ -110,8 +110,9 @@ def test_calls_past_the_episode_end_carry_no_loss():
     assert not torch.allclose(a, c)
 
 
-def test_euler_write_back_is_the_deployed_prior():
-    p = build(bptt_write_back="euler")
+@pytest.mark.parametrize("write_back_mode", ["euler", "deployed"])
+def test_integrating_write_backs_are_the_deployed_prior(write_back_mode):
+    p = build(bptt_write_back=write_back_mode)
     batch = window(p.config, [10, 20], [0, 0])
     call, _ = split_calls(batch, p.config)[0]
     inp = p._inputs(call, training=True)
@@ -126,24 +127,15 @@ def test_euler_write_back_is_the_deployed_prior():
     torch.testing.assert_close(handed, scene[:, p.handed_on_key_frame])
 
 
-def test_deployed_write_back_is_the_deployed_prior_without_a_gradient():
+def test_deployed_write_back_carries_no_gradient():
     """"deployed": each call trains from the deployed chain's prior, and no loss reaches an earlier frame."""
     p = build(bptt_write_back="deployed")
     grad, _ = last_call_pixel_grad(p)
     assert grad[:, 0].abs().sum() == 0 and grad[:, 1].abs().sum() == 0 and grad[:, 2].abs().sum() > 0
-    batch = window(p.config, [10, 20], [0, 0])
-    call, _ = split_calls(batch, p.config)[0]
+    call, _ = split_calls(window(p.config, [10, 20], [0, 0]), p.config)[0]
     inp = p._inputs(call, training=True)
-    prior = p.model.first_chunk_prior(2)
-    prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior)
-    p.reseed_training_noise(3)
-    handed = write_back(p, prefix, inp, call)
-    assert not handed.requires_grad
-    p.reseed_training_noise(3)
-    _, a_noise, z_noise, _, _ = p._draw_training_noise(call, 2, "cpu", p.model.num_scene_frames)
-    with torch.no_grad():
-        _, scene = p._sample(inp, prior, noise=(a_noise, z_noise))
-    torch.testing.assert_close(handed, scene[:, p.handed_on_key_frame])
+    prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, p.model.first_chunk_prior(2))
+    assert prefix.s_p.requires_grad and not write_back(p, prefix, inp, call).requires_grad
 
 
 def test_the_next_unroll_starts_from_what_the_last_one_handed_on(tmp_path):
