@@ -156,5 +156,7 @@ def test_policy_args_are_read_as_their_fields_types():
     assert _cast_like(True, "false") is False and _cast_like(False, "1") is True
     with pytest.raises(SystemExit, match="not a bool"):
         _cast_like(True, "maybe")
+    with pytest.raises(SystemExit, match="'0.5' is not of the field's type, int"):
+        _cast_like(10, "0.5")
     with pytest.raises(SystemExit, match="FIELD=VALUE"):
         policy_overrides(["scene_noise_scale"])

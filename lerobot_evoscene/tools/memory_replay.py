@@ -40,7 +40,13 @@ def _cast_like(current, value):
         if value.lower() not in ("true", "false", "1", "0"):
             raise SystemExit(f"--policy-arg: {value!r} is not a bool; write true or false.")
         return value.lower() in ("true", "1")
-    return type(current)(value) if isinstance(current, (int, float)) else value
+    if not isinstance(current, (int, float)):
+        return value
+    try:
+        return type(current)(value)
+    except ValueError:
+        raise SystemExit(f"--policy-arg: {value!r} is not of the field's type, {type(current).__name__} "
+                         f"(its value now: {current!r}).") from None
 
 
 def load_replay(checkpoint: Path, task: str, seed: int, events: str = "", resolution: int = 96,
