@@ -305,6 +305,11 @@ def _paired_cell(cells: list[dict], c: dict, row: str) -> dict | None:
                  and b["eval_seed"] == c["eval_seed"]), None)
 
 
+def total_train_min(cells) -> float:
+    """Minutes of training over cells, from their raw wall times (not the sum of each cell's rounded minutes)."""
+    return round(sum(c["train"]["train_wall_s"] for c in cells) / 60, 1)
+
+
 def report(out: Path, baseline: str = "baseline") -> dict:
     cells = [json.loads(f.read_text()) for f in sorted(out.glob("*/*/seed*/cell.json"))]
     rows = []
@@ -340,8 +345,7 @@ def report(out: Path, baseline: str = "baseline") -> dict:
         if donor:
             entry["donor"] = {"view": c.get("donor_view"), **donor}
         rows.append(entry)
-    result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows
-                                                          if not ROWS[r["row"]].eval_of), 1)}
+    result = {"cells": rows, "total_train_min": total_train_min(c for c in cells if not ROWS[c["row"]].eval_of)}
     write_json(out / "report.json", result)
     print("| task | row | seed | success (95% Wilson) | every view dropped | chance | vs baseline (won/lost, p) "
           "| training | step |")

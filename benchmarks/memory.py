@@ -214,7 +214,7 @@ def report(out: Path) -> dict:
             entry[f"{name}_vs_{other}"] = evidence.paired_difference(c["evals"][name]["successes"],
                                                                      c["evals"][other]["successes"])
         rows.append(entry)
-    result = {"cells": rows, "total_train_min": round(sum(r["train_min"] for r in rows), 1)}
+    result = {"cells": rows, "total_train_min": evidence.total_train_min(cells)}
     write_json(out / "report.json", result)
 
     pc = evidence.rate_text

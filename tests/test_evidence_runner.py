@@ -95,6 +95,17 @@ def test_report_tables_camera_dropout_against_the_baseline_and_own_against_donor
     assert "view blanked" not in donor and "donor" not in by_row["baseline"]
 
 
+def test_report_totals_the_raw_training_times_not_the_rounded_minutes(tmp_path):
+    for row in ("baseline", "geo"):
+        _cell(tmp_path, row, [True, False])
+        f = tmp_path / "reach_rand" / row / "seed0" / "cell.json"
+        c = json.loads(f.read_text())
+        c["train"]["train_wall_s"] = 20.0  # 0.3 min each when rounded; 0.7 min together
+        f.write_text(json.dumps(c))
+    r = evidence.report(tmp_path)
+    assert [c["train_min"] for c in r["cells"]] == [0.3, 0.3] and r["total_train_min"] == 0.7
+
+
 def test_report_pairs_each_row_with_the_baseline_on_the_same_episodes(tmp_path):
     _cell(tmp_path, "baseline", [True, False, False, True])
     _cell(tmp_path, "geo", [True, True, True, False])
