@@ -88,6 +88,10 @@ class EvoSceneConfig(PreTrainedConfig):
     # without a gradient, so each call trains from the prior the deployed chain hands it (a burn-in over the
     # unroll; no backward through the chain).
     bptt_write_back: str = "one_step"
+    # Weight of an unroll's decision call (a memory task's first call at or after its recorded decision step,
+    # lerobot_evoscene/data/decision_calls.py) against its other calls, whose hold-still losses outnumber it.
+    # 1.0: every call alike. Needs train_prior_mode="bptt" and a recording with decision steps.
+    bptt_decision_weight: float = 1.0
     # Early re-planning (lerobot_evoscene/replanning.py, beyond the paper): > 0 re-observes at the key frames inside
     # the executed horizon and drops the queue when the prior mismatch exceeds this value. 0: off.
     replan_mismatch: float = 0.0
@@ -239,6 +243,17 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 f"`bptt_chunks` must be >= 2 (got {self.bptt_chunks}): an unroll of one control call has no "
                 "written-back prior to differentiate through. Memory tasks need >= 3 (cue, delay, decision)."
+            )
+        if self.bptt_decision_weight <= 0:
+            raise EvoSceneConfigError(
+                f"`bptt_decision_weight` must be > 0 (got {self.bptt_decision_weight}); 1.0 weights the decision "
+                "call like every other call of the unroll."
+            )
+        if self.bptt_decision_weight != 1.0 and self.train_prior_mode != "bptt":
+            raise EvoSceneConfigError(
+                f"`bptt_decision_weight`={self.bptt_decision_weight} weights a call of an unroll, but "
+                f"train_prior_mode={self.train_prior_mode!r} does not unroll; set train_prior_mode=\"bptt\" or "
+                "leave the weight at 1.0."
             )
         self._check_choice("time_sampling", TIME_SAMPLINGS)
         self._check_choice("dtype", DTYPES)

@@ -15,6 +15,7 @@ from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
+from lerobot_evoscene.data.decision_calls import DecisionCalls
 from lerobot_evoscene.model.augmentation import random_shift, shift_offsets
 from lerobot_evoscene.model.evoscene_model import EvoSceneModel
 from lerobot_evoscene.model.flow_matching import interpolate, time_from_uniform, velocity_target
@@ -84,6 +85,9 @@ class EvoScenePolicy(PreTrainedPolicy):
                                                               if lingbot_files else None)
         self._train_noise = SampleNoise(torch.initial_seed())
         self._prior_store = ScenePriorStore()
+        # Training only: lerobot-train passes the dataset's metadata; a reloaded policy for eval has none.
+        self._decision_calls = (DecisionCalls.from_dataset_meta(dataset_meta)
+                                if config.bptt_decision_weight != 1.0 and dataset_meta is not None else None)
         self._scene_state = RecurrentSceneState(config.key_frame_offsets, config.chunk_size, config.n_action_steps)
         self._replanner = MismatchReplanner(config.replan_mismatch, config.key_frame_offsets, config.n_action_steps)
         self.init_rtc_processor()

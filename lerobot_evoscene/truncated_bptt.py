@@ -13,7 +13,8 @@ The write-back's gradient (`bptt_write_back`):
     prior the deployed chain hands it, so a prefix learns what to keep from priors that dark calls wrote.
 The prefix pass is shared with the call's loss either way. The unroll's first call starts from the scene the
 previous unroll of that episode handed on (a ScenePriorStore, one pass stale, no gradient; cold at the episode
-start), so the carried chain is not cut at W calls. Calls past the episode end carry no loss.
+start), so the carried chain is not cut at W calls. Calls past the episode end carry no loss, and
+`bptt_decision_weight` scales a memory task's decision call against the rest (data/decision_calls.py).
 """
 
 from __future__ import annotations
@@ -81,21 +82,46 @@ def write_back(policy, prefix, inp, call: dict) -> Tensor:
     return scene[:, policy.handed_on_key_frame]
 
 
+def _decision_calls(policy):
+    """The dataset's decision calls when the unroll weights them (`bptt_decision_weight` != 1), else None."""
+    if policy.config.bptt_decision_weight == 1.0:
+        return None
+    if policy._decision_calls is None:
+        raise EvoSceneInputError(
+            f"`bptt_decision_weight`={policy.config.bptt_decision_weight} needs the training dataset's event "
+            "records, but the policy was built without its metadata; lerobot-train passes it "
+            "(make_policy(cfg, ds_meta=...)). To train without, set bptt_decision_weight=1.0."
+        )
+    return policy._decision_calls
+
+
+def valid_calls(calls) -> Tensor:
+    """(B,) count of each sample's calls inside its episode."""
+    return sum(valid.float() for _, valid in calls)
+
+
 def unrolled_loss(policy, batch: dict) -> tuple[Tensor, dict]:
-    """(B,) loss averaged over each sample's calls inside its episode, and the logs."""
+    """(B,) loss averaged over each sample's calls inside its episode (the decision call weighted by
+    `bptt_decision_weight`), and the logs."""
     cfg = policy.config
     calls = split_calls(batch, cfg)
     inp = policy._inputs(calls[0][0], training=True)
     b = inp.batch_size
     index, episode = policy._frame_keys(calls[0][0], b)
     prior, hit = policy._prior_store.lookup(index, episode, cfg.warm_prior_period, policy.model.first_chunk_prior(b))
+    decisions = _decision_calls(policy)
     total = weight = 0.0
+    decided = torch.zeros(b, dtype=torch.bool, device=index.device)
     logs: dict[str, float] = {}
     for i, (call, valid) in enumerate(calls):
         if i:
             inp = policy._inputs(call, training=True)
         per_sample, call_logs, prefix, _ = policy.chunk_loss(call, inp, prior)
         keep = valid.to(per_sample.device, per_sample.dtype)
+        if decisions is not None:
+            at = decisions.at(episode, call["index"], cfg.warm_prior_period).to(valid.device) & valid
+            keep = keep * torch.where(at, cfg.bptt_decision_weight, 1.0).to(keep)
+            decided |= at.to(decided.device)
         total, weight = total + per_sample * keep, weight + keep
         for k, v in call_logs.items():
             logs[k] = logs.get(k, 0.0) + v / len(calls)
@@ -106,5 +132,7 @@ def unrolled_loss(policy, batch: dict) -> tuple[Tensor, dict]:
             policy._prior_store.write(call["index"][valid], episode[valid], handed[valid])
         prior = handed
     logs["stored_prior"] = hit.float().mean().item()
-    logs["bptt_calls"] = float(weight.mean().item())
-    return total / weight.clamp(min=1), logs
+    logs["bptt_calls"] = float(valid_calls(calls).mean().item())
+    if decisions is not None:
+        logs["decision_calls"] = decided.float().mean().item()
+    return total / torch.where(weight > 0, weight, torch.ones_like(weight)), logs  # all-padded samples: 0

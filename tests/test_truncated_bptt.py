@@ -174,3 +174,43 @@ def test_scene_noise_scale_zero_makes_the_write_back_independent_of_the_noise_dr
                 handed[scale, seed] = write_back(p, prefix, inp, call)
     torch.testing.assert_close(handed[0.0, 3], handed[0.0, 4])
     assert not torch.allclose(handed[1.0, 3], handed[1.0, 4])
+
+
+def test_the_decision_call_weighs_its_loss_by_bptt_decision_weight(monkeypatch):
+    """Row 0's second call (frame 12) is its episode's decision call; row 1's episode has none; row 2's decision
+    call falls past its episode end. The sample's loss is the weighted mean of its calls' losses."""
+    from lerobot_evoscene.data.decision_calls import DecisionCalls
+
+    weight = 5.0
+    p = build(bptt_decision_weight=weight)
+    p._decision_calls = DecisionCalls({0: 12, 2: 34})
+    per_call = []
+    real = p.chunk_loss
+
+    def recorded(*a, **k):
+        out = real(*a, **k)
+        per_call.append(out[0].detach())
+        return out
+
+    monkeypatch.setattr(p, "chunk_loss", recorded)
+    batch = window(p.config, [10, 20, 30], [0, 1, 2])
+    batch[f"{OBS_STATE}_is_pad"][2, 2] = True  # row 2's frame 34 is past its episode's end
+    loss, logs = p.forward(batch, reduction="none")
+    calls = torch.stack(per_call, dim=1)  # (B, W)
+    expected = torch.stack([
+        (calls[0, 0] + weight * calls[0, 1] + calls[0, 2]) / (2 + weight),
+        calls[1].mean(),
+        calls[2, :2].mean(),
+    ])
+    torch.testing.assert_close(loss.detach(), expected)
+    assert logs["decision_calls"] == pytest.approx(1 / 3)
+
+
+def test_decision_weighting_needs_an_unroll_and_the_datasets_records():
+    with pytest.raises(EvoSceneConfigError, match="does not unroll"):
+        tiny_config(train_prior_mode="cold", bptt_decision_weight=4.0)
+    with pytest.raises(EvoSceneConfigError, match="must be > 0"):
+        tiny_config(train_prior_mode="bptt", bptt_decision_weight=0.0)
+    p = build(bptt_decision_weight=4.0)  # no dataset_meta: nothing says where the decisions are
+    with pytest.raises(EvoSceneInputError, match="without its metadata"):
+        p.forward(window(p.config, [10], [0]))
