@@ -4,7 +4,8 @@ A memory task is decided at one control call: the first that observes the scene 
 (the recorded facts' ``decision_step``: the candidates appear, the cue is long gone). In an unroll over the task's
 span, the delay calls' losses (hold still, a future scene with the cue out) outnumber that call's, so the gradient
 that would reward keeping the cue is a small share of the loss. ``bptt_decision_weight`` scales the decision
-call's loss by its frame's global dataset ``index``, the key LeRobot's processors keep in every batch.
+call's loss; the call is found by its frame's global dataset ``index``, which LeRobot's processors keep in every
+batch (they drop ``frame_index``).
 """
 
 from __future__ import annotations
