@@ -95,11 +95,6 @@ def _decision_calls(policy):
     return policy._decision_calls
 
 
-def valid_calls(calls) -> Tensor:
-    """(B,) count of each sample's calls inside its episode."""
-    return sum(valid.float() for _, valid in calls)
-
-
 def unrolled_loss(policy, batch: dict) -> tuple[Tensor, dict]:
     """(B,) loss averaged over each sample's calls inside its episode (the decision call weighted by
     `bptt_decision_weight`), and the logs."""
@@ -119,9 +114,9 @@ def unrolled_loss(policy, batch: dict) -> tuple[Tensor, dict]:
         per_sample, call_logs, prefix, _ = policy.chunk_loss(call, inp, prior)
         keep = valid.to(per_sample.device, per_sample.dtype)
         if decisions is not None:
-            at = decisions.at(episode, call["index"], cfg.warm_prior_period).to(valid.device) & valid
+            at = decisions.at(episode, call["index"], cfg.warm_prior_period) & valid
             keep = keep * torch.where(at, cfg.bptt_decision_weight, 1.0).to(keep)
-            decided |= at.to(decided.device)
+            decided |= at
         total, weight = total + per_sample * keep, weight + keep
         for k, v in call_logs.items():
             logs[k] = logs.get(k, 0.0) + v / len(calls)
@@ -132,7 +127,7 @@ def unrolled_loss(policy, batch: dict) -> tuple[Tensor, dict]:
             policy._prior_store.write(call["index"][valid], episode[valid], handed[valid])
         prior = handed
     logs["stored_prior"] = hit.float().mean().item()
-    logs["bptt_calls"] = float(valid_calls(calls).mean().item())
+    logs["bptt_calls"] = float(sum(valid.float() for _, valid in calls).mean().item())  # calls in the episode
     if decisions is not None:
         logs["decision_calls"] = decided.float().mean().item()
     return total / torch.where(weight > 0, weight, torch.ones_like(weight)), logs  # all-padded samples: 0
