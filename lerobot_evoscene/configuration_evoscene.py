@@ -14,6 +14,7 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
+from lerobot_evoscene.model.prior_carry import PRIOR_CARRIES
 from lerobot_evoscene.prior_donor import PRIOR_SOURCES
 
 BACKBONE_FAMILIES = ("qwen2_5_vl",)
@@ -77,6 +78,9 @@ class EvoSceneConfig(PreTrainedConfig):
     # suffix (a stateless pi0.5-style baseline: no scene FM, so prior_mode must be "cold").
     scene_tokens: bool = True
     prior_mode: str = "recurrent"  # inference: "recurrent" writes ẑ^(k_K) back; "cold" = prior-off ablation
+    # How the written-back scene becomes the next prior (lerobot_evoscene/model/prior_carry.py): "replace" the
+    # paper's ẑ^(k_K); "gated" (beyond the paper) a learned update gate between the old prior and ẑ^(k_K).
+    prior_carry: str = "replace"
     # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
     # on in the previous pass over the data (lerobot_evoscene/scene_prior_store.py); "bptt" unrolls
     # `bptt_chunks` consecutive control calls with the gradient through each written-back prior
@@ -227,6 +231,7 @@ class EvoSceneConfig(PreTrainedConfig):
         self._check_choice("backbone", BACKBONE_FAMILIES)
         self._check_choice("prior_mode", PRIOR_MODES)
         self._check_choice("train_prior_mode", TRAIN_PRIOR_MODES)
+        self._check_choice("prior_carry", PRIOR_CARRIES)
         self._check_choice("bptt_write_back", BPTT_WRITE_BACKS)
         self._check_choice("prior_source", PRIOR_SOURCES)
         if self.prior_source == "donor" and self.prior_mode != "recurrent":
@@ -300,6 +305,19 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 f"`train_prior_mode`={self.train_prior_mode!r} carries the co-denoised scene tokens into the next "
                 "chunk, but `scene_tokens`=false has none; set train_prior_mode=\"cold\" with it."
+            )
+        if not self.scene_tokens and self.prior_carry != "replace":
+            raise EvoSceneConfigError(
+                f"`prior_carry`={self.prior_carry!r} gates the written-back scene into the next prior, but "
+                "`scene_tokens`=false writes none back; set prior_carry=\"replace\" with it."
+            )
+        if self.prior_carry == "gated" and (self.train_prior_mode not in ("warm", "bptt")
+                                            or (self.train_prior_mode == "bptt" and self.bptt_write_back == "deployed")):
+            raise EvoSceneConfigError(
+                f"`prior_carry`=\"gated\" learns its gate from a loss on a carried prior, which "
+                f"train_prior_mode={self.train_prior_mode!r} (bptt_write_back={self.bptt_write_back!r}) never "
+                "differentiates; the gate would stay at g = 1/2. Train it with train_prior_mode=\"bptt\" "
+                "(bptt_write_back \"one_step\" or \"euler\") or \"warm\"."
             )
         if not self.scene_tokens and self.prior_mode == "recurrent":
             raise EvoSceneConfigError(

@@ -40,6 +40,9 @@ logger = logging.getLogger(__name__)
 
 
 TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
+# Modules whose initialisation is fixed, not random (lerobot_evoscene/model/prior_carry.py): a checkpoint saved
+# without one (trained with the paper's write-back) loads with it at that initialisation, for fine-tuning.
+FIXED_INIT_PREFIXES = ("model.prior_carry.",)
 # Training prior modes that keep a ScenePriorStore (saved with, and resumed from, training checkpoints); "bptt"
 # starts each unroll from the scene the previous unroll of that episode handed on.
 STORED_PRIOR_MODES = ("stored", "bptt")
@@ -242,8 +245,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         noise = noise if noise is not None else self._noise(inp.batch_size, inp.state.device)
         actions, scene, prefix = self._sample(inp, prior, noise, action_guidance=guidance, with_prefix=True,
                                               prefix=checked_prefix)
-        self._scene_state.commit(ticket, scene if recurrent else None, actions,
-                                 self._rescene(prefix, inp.state, noise[1]) if recurrent else None)
+        self._scene_state.commit(ticket, self.model.carry(prior, scene) if recurrent else None, actions,
+                                 self._rescene(prefix, inp.state, noise[1], prior) if recurrent else None)
         carried = recurrent and ticket.prior is not None
         self.last_chunk_info = {"prior_mismatch": prior_mismatch(prefix.s_p, prior) if carried else None,
                                 "executed_steps": ticket.executed_steps, "s_p": prefix.s_p}
@@ -251,7 +254,7 @@ class EvoScenePolicy(PreTrainedPolicy):
             logger.debug("prior mismatch per row: %s", self.last_chunk_info["prior_mismatch"].tolist())
         return actions
 
-    def _rescene(self, prefix, state: Tensor, scene_noise: Tensor):
+    def _rescene(self, prefix, state: Tensor, scene_noise: Tensor, prior: Tensor | None):
         """With sampled key frames: executed count -> this chunk's scene after it, from a scene-only pass over
         the chunk's kept prefix at offsets holding that count (the joint pass has only key_frame_offsets).
         None with fixed key frames, which take the nearest one. The pass starts from the chunk's own scene
@@ -263,7 +266,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         @torch.no_grad()
         def scene_after(executed: int) -> Tensor:
             offsets = offsets_ending_at(executed, cfg.num_key_frames, cfg.chunk_size)
-            return self.model.sample_scene(prefix, state, scene_noise, offsets)[:, offsets.index(executed)]
+            scene = self.model.sample_scene(prefix, state, scene_noise, offsets)[:, offsets.index(executed)]
+            return self.model.carry(prior, scene)
 
         return scene_after
 
@@ -328,7 +332,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         noise = self._write_back_noise(batch or {}, b, inp.state.device)
         with torch.no_grad():
             _, scene = self._sample(prev, cold, noise=noise)
-        warm = scene[:, self.handed_on_key_frame]
+        warm = self.model.carry(cold, scene[:, self.handed_on_key_frame])
         return torch.where(inp.prev_is_pad[:, None, None], cold, warm), {}
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
@@ -345,7 +349,7 @@ class EvoScenePolicy(PreTrainedPolicy):
             logs.update(prior_logs)
             if stored and self.training:
                 # What this chunk hands on after P actions: its scene target at that key frame.
-                self._prior_store.write(*keys, z0[:, self.handed_on_key_frame])
+                self._prior_store.write(*keys, self.model.carry(prior, z0[:, self.handed_on_key_frame]))
         logs["loss"] = per_sample.mean().item()
         if reduction == "none":
             return per_sample, logs
@@ -447,7 +451,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         unexpected = [k for k in saved if k not in own]
         left_out = [k for k in unexpected if k.startswith(TRAINING_ONLY_PREFIXES)]
         foreign = [k for k in unexpected if k not in left_out]
-        missing_deploy = [k for k in missing if not k.startswith(TRAINING_ONLY_PREFIXES)]
+        fixed_init = [k for k in missing if k.startswith(FIXED_INIT_PREFIXES)]
+        missing_deploy = [k for k in missing if not k.startswith(TRAINING_ONLY_PREFIXES + FIXED_INIT_PREFIXES)]
         mismatched = [k for k in own if k in saved and own[k].shape != saved[k].shape]
         if missing_deploy or foreign or mismatched:
             raise EvoSceneCheckpointError(
@@ -460,6 +465,9 @@ class EvoScenePolicy(PreTrainedPolicy):
         if missing_hooks:
             logger.warning("Training-only heads not in the checkpoint, freshly initialised: %d tensors "
                            "(e.g. %s)", len(missing_hooks), missing_hooks[:3])
+        if fixed_init:
+            logger.warning("The gated prior carry is not in the checkpoint (trained with prior_carry=\"replace\"); "
+                           "it starts at its fixed initialisation, g = 1/2 (%d tensors).", len(fixed_init))
         if left_out:
             heads = sorted({k.split(".")[1] for k in left_out})
             logger.info("Left out training-only heads %s (%d tensors): not used at deployment.", heads,

@@ -67,8 +67,9 @@ def split_calls(batch: dict, config) -> list[tuple[dict, Tensor]]:
     return calls
 
 
-def write_back(policy, prefix, inp, call: dict) -> Tensor:
-    """(B, N_prior, D) scene this call hands to the next, with its graph: ẑ at the key frame P actions on."""
+def write_back(policy, prefix, inp, call: dict, prior: Tensor | None = None) -> Tensor:
+    """(B, N_prior, D) prior this call hands to the next, with its graph: ẑ at the key frame P actions on,
+    carried from `prior` (the one the call started from) by `prior_carry`."""
     cfg = policy.config
     b, device = inp.batch_size, inp.state.device
     a_noise, z_noise = policy._write_back_noise(call, b, device)
@@ -79,7 +80,7 @@ def write_back(policy, prefix, inp, call: dict) -> Tensor:
 
     with torch.no_grad() if cfg.bptt_write_back == "deployed" else nullcontext():
         _, scene = euler_integrate(velocity, a_noise, z_noise, steps)
-    return scene[:, policy.handed_on_key_frame]
+        return policy.model.carry(prior, scene[:, policy.handed_on_key_frame])
 
 
 def _decision_calls(policy):
@@ -122,7 +123,7 @@ def unrolled_loss(policy, batch: dict) -> tuple[Tensor, dict]:
             logs[k] = logs.get(k, 0.0) + v / len(calls)
         last = i == len(calls) - 1
         with torch.no_grad() if last else nullcontext():  # the last write-back only feeds the store
-            handed = write_back(policy, prefix, inp, call)
+            handed = write_back(policy, prefix, inp, call, prior)
         if policy.training:
             policy._prior_store.write(call["index"][valid], episode[valid], handed[valid])
         prior = handed

@@ -23,6 +23,7 @@ from lerobot_evoscene.model.masks import (
     prefix_attention_mask,
     to_additive,
 )
+from lerobot_evoscene.model.prior_carry import GatedPriorCarry
 from lerobot_evoscene.model.scene_prefix import ScenePrefix
 from lerobot_evoscene.model.visual_keypoints import VisualKeypoints
 
@@ -112,6 +113,13 @@ class EvoSceneModel(nn.Module):
         # paper's fixed offsets keep their exact state-dict keys).
         self.scene_offset_embed = (OffsetEmbedding(cfg.chunk_size, w)
                                    if cfg.key_frame_sampling == "sampled" and self.num_scene_frames else None)
+
+        # Built only for the gated carry, so checkpoints with the paper's write-back keep their exact keys.
+        self.prior_carry = (GatedPriorCarry(d) if cfg.prior_carry == "gated" and self.num_scene_frames else None)
+
+    def carry(self, prior: torch.Tensor | None, scene: torch.Tensor) -> torch.Tensor:
+        """The next prior from the one a chunk started from and its written-back scene (B, [K,] N_prior, D)."""
+        return scene if self.prior_carry is None or prior is None else self.prior_carry(prior, scene)
 
     def first_chunk_prior(self, batch_size: int) -> torch.Tensor | None:
         """The learned prior of an episode's first chunk (None without a scene prefix)."""

@@ -1,0 +1,34 @@
+"""How a chunk's written-back scene becomes the next chunk's prior (`prior_carry`).
+
+"replace" (the paper): the next prior is ẑ^(k), the scene co-denoised at the key frame the executed actions
+reached. That scene is trained towards the future observation's features, so whatever the camera stops
+showing (a cue that went dark) is trained out of it, and the carried state keeps a fact only for as long as
+the write-back's error happens to hold it.
+
+"gated" (beyond the paper): s̄' = g ⊙ s̄ + (1 - g) ⊙ ẑ, with g = σ(W [ẑ; s̄] + b) per slot and feature, a
+GRU-style update gate. The scene loss still supervises ẑ alone, so the carried prior may keep what ẑ lost;
+an unrolled loss (`train_prior_mode="bptt"`) is what teaches the gate when to. W and b start at zero (g = 1/2),
+a fixed initialisation, so a checkpoint trained with "replace" can be fine-tuned with the gate added.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+PRIOR_CARRIES = ("replace", "gated")
+
+
+class GatedPriorCarry(nn.Module):
+    def __init__(self, dim: int):
+        super().__init__()
+        self.gate = nn.Linear(2 * dim, dim)
+        nn.init.zeros_(self.gate.weight)
+        nn.init.zeros_(self.gate.bias)
+
+    def forward(self, prior: torch.Tensor, scene: torch.Tensor) -> torch.Tensor:
+        """prior (B, N, D), the one the chunk started from; scene (B, N, D) or (B, K, N, D), its written-back
+        scene at one or every key frame -> the next prior, shaped like `scene`."""
+        prior = prior if scene.dim() == prior.dim() else prior[:, None].expand_as(scene)
+        g = torch.sigmoid(self.gate(torch.cat([scene, prior.to(scene.dtype)], dim=-1)))
+        return g * prior + (1 - g) * scene
