@@ -81,6 +81,7 @@ class EvoSceneConfig(PreTrainedConfig):
     # How the written-back scene becomes the next prior (lerobot_evoscene/model/prior_carry.py): "replace" the
     # paper's ẑ^(k_K); "gated" (beyond the paper) a learned update gate between the old prior and ẑ^(k_K).
     prior_carry: str = "replace"
+    prior_carry_init_keep: float = 0.5  # the gated carry's g before training, in (0, 1)
     # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
     # on in the previous pass over the data (lerobot_evoscene/scene_prior_store.py); "bptt" unrolls
     # `bptt_chunks` consecutive control calls with the gradient through each written-back prior
@@ -311,12 +312,17 @@ class EvoSceneConfig(PreTrainedConfig):
                 f"`prior_carry`={self.prior_carry!r} gates the written-back scene into the next prior, but "
                 "`scene_tokens`=false writes none back; set prior_carry=\"replace\" with it."
             )
+        if not 0.0 < self.prior_carry_init_keep < 1.0:
+            raise EvoSceneConfigError(
+                f"`prior_carry_init_keep` must lie strictly between 0 and 1 (the gate's sigmoid reaches neither), got "
+                f"{self.prior_carry_init_keep}."
+            )
         if self.prior_carry == "gated" and (self.train_prior_mode not in ("warm", "bptt")
                                             or (self.train_prior_mode == "bptt" and self.bptt_write_back == "deployed")):
             raise EvoSceneConfigError(
                 f"`prior_carry`=\"gated\" learns its gate from a loss on a carried prior, which "
                 f"train_prior_mode={self.train_prior_mode!r} (bptt_write_back={self.bptt_write_back!r}) never "
-                "differentiates; the gate would stay at g = 1/2. Train it with train_prior_mode=\"bptt\" "
+                "differentiates; the gate would stay at g = prior_carry_init_keep. Train it with train_prior_mode=\"bptt\" "
                 "(bptt_write_back \"one_step\" or \"euler\") or \"warm\"."
             )
         if not self.scene_tokens and self.prior_mode == "recurrent":

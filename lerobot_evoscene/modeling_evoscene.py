@@ -467,7 +467,8 @@ class EvoScenePolicy(PreTrainedPolicy):
                            "(e.g. %s)", len(missing_hooks), missing_hooks[:3])
         if fixed_init:
             logger.warning("The gated prior carry is not in the checkpoint (trained with prior_carry=\"replace\"); "
-                           "it starts at its fixed initialisation, g = 1/2 (%d tensors).", len(fixed_init))
+                           "it starts at its fixed initialisation, g = prior_carry_init_keep = %g (%d tensors).",
+                           model.config.prior_carry_init_keep, len(fixed_init))
         if left_out:
             heads = sorted({k.split(".")[1] for k in left_out})
             logger.info("Left out training-only heads %s (%d tensors): not used at deployment.", heads,

@@ -26,6 +26,8 @@ def test_the_gate_starts_at_the_mean_of_prior_and_scene_and_broadcasts_over_key_
     prior, scene = torch.randn(2, 4, 8), torch.randn(2, 3, 4, 8)
     torch.testing.assert_close(carry(prior, scene), (prior[:, None] + scene) / 2)
     torch.testing.assert_close(carry(prior, scene[:, 1]), (prior + scene[:, 1]) / 2)
+    keep = GatedPriorCarry(8, init_keep=0.9)
+    torch.testing.assert_close(keep(prior, scene), 0.9 * prior[:, None] + 0.1 * scene)
 
 
 def test_replace_hands_on_the_scene_and_gated_mixes_in_the_prior_it_started_from():
@@ -63,6 +65,8 @@ def test_a_gate_that_is_never_differentiated_is_refused():
     tiny_config(**{**GATED, "train_prior_mode": "warm"})
     with pytest.raises(EvoSceneConfigError, match="prior_carry"):
         tiny_config(prior_carry="gru")
+    with pytest.raises(EvoSceneConfigError, match="strictly between 0 and 1"):
+        tiny_config(**{**GATED, "prior_carry_init_keep": 1.0})
 
 
 def test_a_gated_checkpoint_reloads_equal(tmp_path):
@@ -88,8 +92,11 @@ def test_a_replace_checkpoint_loads_with_the_gate_at_its_fixed_start(tmp_path, c
     replace.save_pretrained(tmp_path / "ckpt")
     torch.manual_seed(1)  # a different seed: the gate's start must not depend on it
     with caplog.at_level(logging.WARNING):
-        gated = EvoScenePolicy.from_pretrained(tmp_path / "ckpt", config=tiny_config(**GATED))
-    assert "gated prior carry is not in the checkpoint" in caplog.text
-    assert gated.model.prior_carry.gate.weight.abs().sum() == 0 and gated.model.prior_carry.gate.bias.abs().sum() == 0
+        gated = EvoScenePolicy.from_pretrained(tmp_path / "ckpt",
+                                               config=tiny_config(**GATED, prior_carry_init_keep=0.8))
+    assert "gated prior carry is not in the checkpoint" in caplog.text and "= 0.8" in caplog.text
+    gate = gated.model.prior_carry.gate
+    assert gate.weight.abs().sum() == 0
+    torch.testing.assert_close(torch.sigmoid(gate.bias), torch.full_like(gate.bias, 0.8))
     for k, v in replace.state_dict().items():
         torch.testing.assert_close(gated.state_dict()[k], v)

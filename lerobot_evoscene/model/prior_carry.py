@@ -7,11 +7,14 @@ the write-back's error happens to hold it.
 
 "gated" (beyond the paper): s̄' = g ⊙ s̄ + (1 - g) ⊙ ẑ, with g = σ(W [ẑ; s̄] + b) per slot and feature, a
 GRU-style update gate. The scene loss still supervises ẑ alone, so the carried prior may keep what ẑ lost;
-an unrolled loss (`train_prior_mode="bptt"`) is what teaches the gate when to. W and b start at zero (g = 1/2),
-a fixed initialisation, so a checkpoint trained with "replace" can be fine-tuned with the gate added.
+an unrolled loss (`train_prior_mode="bptt"`) is what teaches the gate when to. W starts at zero and b at
+logit(`prior_carry_init_keep`), so g starts at that value everywhere: a fixed initialisation, so a checkpoint
+trained with "replace" can be fine-tuned with the gate added.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import nn
@@ -20,11 +23,11 @@ PRIOR_CARRIES = ("replace", "gated")
 
 
 class GatedPriorCarry(nn.Module):
-    def __init__(self, dim: int):
+    def __init__(self, dim: int, init_keep: float = 0.5):
         super().__init__()
         self.gate = nn.Linear(2 * dim, dim)
         nn.init.zeros_(self.gate.weight)
-        nn.init.zeros_(self.gate.bias)
+        nn.init.constant_(self.gate.bias, math.log(init_keep / (1 - init_keep)))
 
     def forward(self, prior: torch.Tensor, scene: torch.Tensor) -> torch.Tensor:
         """prior (B, N, D), the one the chunk started from; scene (B, N, D) or (B, K, N, D), its written-back
