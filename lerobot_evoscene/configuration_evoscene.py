@@ -317,13 +317,14 @@ class EvoSceneConfig(PreTrainedConfig):
                 f"`prior_carry_init_keep` must lie strictly between 0 and 1 (the gate's sigmoid reaches neither), got "
                 f"{self.prior_carry_init_keep}."
             )
-        if self.prior_carry == "gated" and (self.train_prior_mode not in ("warm", "bptt")
-                                            or (self.train_prior_mode == "bptt" and self.bptt_write_back == "deployed")):
+        undifferentiated = self.train_prior_mode not in ("warm", "bptt") or (
+            self.train_prior_mode == "bptt" and self.bptt_write_back == "deployed")
+        if self.prior_carry == "gated" and undifferentiated:
             raise EvoSceneConfigError(
                 f"`prior_carry`=\"gated\" learns its gate from a loss on a carried prior, which "
                 f"train_prior_mode={self.train_prior_mode!r} (bptt_write_back={self.bptt_write_back!r}) never "
-                "differentiates; the gate would stay at g = prior_carry_init_keep. Train it with train_prior_mode=\"bptt\" "
-                "(bptt_write_back \"one_step\" or \"euler\") or \"warm\"."
+                "differentiates; the gate would stay at g = prior_carry_init_keep. Train it with "
+                "train_prior_mode=\"bptt\" (bptt_write_back \"one_step\" or \"euler\") or \"warm\"."
             )
         if not self.scene_tokens and self.prior_mode == "recurrent":
             raise EvoSceneConfigError(
