@@ -349,7 +349,7 @@ class EvoScenePolicy(PreTrainedPolicy):
             logs.update(prior_logs)
             if stored and self.training:
                 # What this chunk hands on after P actions: its scene target at that key frame.
-                self._prior_store.write(*keys, self.model.carry(prior, z0[:, self.handed_on_key_frame]))
+                self._prior_store.write(*keys, z0[:, self.handed_on_key_frame])
         logs["loss"] = per_sample.mean().item()
         if reduction == "none":
             return per_sample, logs

@@ -115,8 +115,7 @@ class EvoSceneModel(nn.Module):
                                    if cfg.key_frame_sampling == "sampled" and self.num_scene_frames else None)
 
         # Built only for the gated carry, so checkpoints with the paper's write-back keep their exact keys.
-        self.prior_carry = (GatedPriorCarry(d, cfg.prior_carry_init_keep)
-                            if cfg.prior_carry == "gated" and self.num_scene_frames else None)
+        self.prior_carry = GatedPriorCarry(d, cfg.prior_carry_init_keep) if cfg.prior_carry == "gated" else None
 
     def carry(self, prior: torch.Tensor | None, scene: torch.Tensor) -> torch.Tensor:
         """The next prior from the one a chunk started from and its written-back scene (B, [K,] N_prior, D)."""
