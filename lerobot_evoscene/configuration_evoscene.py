@@ -176,6 +176,11 @@ class EvoSceneConfig(PreTrainedConfig):
 
     # --- flow matching ------------------------------------------------------------------------------
     num_inference_steps: int = 10  # Euler steps
+    # Euler steps of the scene written back as the next prior at inference. None: the joint action-scene
+    # integration's ẑ^(k_K) (num_inference_steps, the paper). k: a scene-only integration of k steps over the
+    # chunk's kept prefix; 1 is ẑ = ε - v_z(ε, τ=1), the write-back bptt_write_back="one_step" trains, so the
+    # deployed chain is the chain the unroll shaped (the actions still take num_inference_steps).
+    write_back_steps: int | None = None
     # Scale of the noise the scene tokens are integrated from wherever a scene is written back as a prior: at
     # inference, in the warm training prior (the deployed path) and in BPTT's write-back. 1.0 is the paper's
     # draw. The scene target z_0 = LN(ŝ) is one value per observation, not a distribution, so a draw only
@@ -244,6 +249,11 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 f"`replan_mismatch` must be >= 0 (0 = off), got {self.replan_mismatch}; the prior mismatch is a mean "
                 "squared distance (0 = the observation agreed with the prediction, about 2 = unrelated scenes)."
+            )
+        if self.write_back_steps is not None and self.write_back_steps < 1:
+            raise EvoSceneConfigError(
+                f"`write_back_steps` must be >= 1 or None (got {self.write_back_steps}): None writes back the joint "
+                "integration's scene (the paper), 1 the one-step estimate bptt_write_back=\"one_step\" trains."
             )
         if self.bptt_chunks < 2:
             raise EvoSceneConfigError(

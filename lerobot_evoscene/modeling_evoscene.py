@@ -245,6 +245,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         noise = noise if noise is not None else self._noise(inp.batch_size, inp.state.device)
         actions, scene, prefix = self._sample(inp, prior, noise, action_guidance=guidance, with_prefix=True,
                                               prefix=checked_prefix)
+        if recurrent and self.config.write_back_steps is not None:
+            scene = self.model.sample_scene(prefix, inp.state, noise[1], num_steps=self.config.write_back_steps)
         self._scene_state.commit(ticket, self.model.carry(prior, scene) if recurrent else None, actions,
                                  self._rescene(prefix, inp.state, noise[1], prior) if recurrent else None)
         carried = recurrent and ticket.prior is not None
@@ -266,7 +268,8 @@ class EvoScenePolicy(PreTrainedPolicy):
         @torch.no_grad()
         def scene_after(executed: int) -> Tensor:
             offsets = offsets_ending_at(executed, cfg.num_key_frames, cfg.chunk_size)
-            scene = self.model.sample_scene(prefix, state, scene_noise, offsets)[:, offsets.index(executed)]
+            scene = self.model.sample_scene(prefix, state, scene_noise, offsets,
+                                            cfg.write_back_steps)[:, offsets.index(executed)]
             return self.model.carry(prior, scene)
 
         return scene_after

@@ -226,8 +226,9 @@ class EvoSceneModel(nn.Module):
         return actions, scene, prefix
 
     def sample_scene(self, prefix: PrefixOutput, state: torch.Tensor, scene_noise: torch.Tensor,
-                     offsets) -> torch.Tensor:
-        """The scene at `offsets` alone, over a kept prefix: (B, K, N_prior, D).
+                     offsets=None, num_steps: int | None = None) -> torch.Tensor:
+        """The scene at `offsets` alone, over a kept prefix, in `num_steps` Euler steps (None:
+        num_inference_steps): (B, K, N_prior, D).
 
         Scene tokens never attend to action tokens (block-causal suffix), so leaving the actions out gives the
         scene a joint pass would give at these offsets, for the expert's cost over K x N_prior tokens.
@@ -237,4 +238,5 @@ class EvoSceneModel(nn.Module):
         def velocity(a, z, tau):
             return self.velocity(prefix, state, z, a, tau, offsets)
 
-        return euler_integrate(velocity, no_actions, scene_noise, self.cfg.num_inference_steps)[1]
+        steps = self.cfg.num_inference_steps if num_steps is None else num_steps
+        return euler_integrate(velocity, no_actions, scene_noise, steps)[1]
