@@ -82,6 +82,9 @@ class EvoSceneConfig(PreTrainedConfig):
     # paper's ẑ^(k_K); "gated" (beyond the paper) a learned update gate between the old prior and ẑ^(k_K).
     prior_carry: str = "replace"
     prior_carry_init_keep: float = 0.5  # the gated carry's g before training, in (0, 1)
+    # Beyond the paper (lerobot_evoscene/model/scene_to_state.py): the corrected scene s_p also enters the
+    # expert's state token through a zero-initialised projection, a direct route to what the prior carries.
+    scene_to_state: bool = False
     # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
     # on in the previous pass over the data (lerobot_evoscene/scene_prior_store.py); "bptt" unrolls
     # `bptt_chunks` consecutive control calls with the gradient through each written-back prior
@@ -321,6 +324,11 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 f"`prior_carry`={self.prior_carry!r} gates the written-back scene into the next prior, but "
                 "`scene_tokens`=false writes none back; set prior_carry=\"replace\" with it."
+            )
+        if self.scene_to_state and not self.scene_prefix:
+            raise EvoSceneConfigError(
+                "`scene_to_state`=true reads the prior slots' corrected scene s_p into the expert's state token, "
+                "but `scene_prefix`=false builds no prior slots; set scene_to_state=false with it."
             )
         if not 0.0 < self.prior_carry_init_keep < 1.0:
             raise EvoSceneConfigError(

@@ -24,6 +24,7 @@ from lerobot_evoscene.model.masks import (
     to_additive,
 )
 from lerobot_evoscene.model.prior_carry import GatedPriorCarry
+from lerobot_evoscene.model.scene_to_state import SceneToState
 from lerobot_evoscene.model.scene_prefix import ScenePrefix
 from lerobot_evoscene.model.visual_keypoints import VisualKeypoints
 
@@ -116,6 +117,7 @@ class EvoSceneModel(nn.Module):
 
         # Built only for the gated carry, so checkpoints with the paper's write-back keep their exact keys.
         self.prior_carry = GatedPriorCarry(d, cfg.prior_carry_init_keep) if cfg.prior_carry == "gated" else None
+        self.scene_to_state = SceneToState(cfg.n_prior_slots, d, w) if cfg.scene_to_state else None
 
     def carry(self, prior: torch.Tensor | None, scene: torch.Tensor) -> torch.Tensor:
         """The next prior from the one a chunk started from and its written-back scene (B, [K,] N_prior, D)."""
@@ -184,8 +186,10 @@ class EvoSceneModel(nn.Module):
             if self.scene_offset_embed is not None:
                 off = as_batch_offsets(self.cfg.key_frame_offsets if offsets is None else offsets, b, scene.device)
                 scene = scene + self.scene_offset_embed(off).repeat_interleave(n, dim=1)
-            suffix = torch.cat([self.state_in(r_t)[:, None], scene, self.embed_actions(actions_t.float(), tau.float())],
-                               dim=1)
+            state_token = self.state_in(r_t)
+            if self.scene_to_state is not None:
+                state_token = state_token + self.scene_to_state(prefix.s_p)
+            suffix = torch.cat([state_token[:, None], scene, self.embed_actions(actions_t.float(), tau.float())], dim=1)
             mask = expert_attention_mask(prefix.valid, 1, k * n, actions_t.shape[1])
             n_valid = prefix.valid.sum(dim=1, keepdim=True)
             position_ids = n_valid + torch.arange(suffix.shape[1], device=suffix.device)[None]

@@ -1,0 +1,26 @@
+"""The corrected scene read into the expert's state token (`scene_to_state`, beyond the paper).
+
+The paper's action expert reads the scene state only as keys and values among the VLM prefix's: the prior
+slots' s_p sits beside hundreds of image and language tokens. At the tiny preset that route was never learned
+for a colour even with the cue in view: the learned ceiling of remember_side reads its lamp only once keypoint
+presence enters the state token r_t (benchmarks/results/memory/README.md, variants 3, 6 and 8). This gives the
+carried scene the same direct route: r_t's embedding gains P · flatten(s_p), with P a linear map that starts
+at zero, so a checkpoint trained without it loads and behaves as before until the route is trained.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class SceneToState(nn.Module):
+    def __init__(self, n_prior_slots: int, dim: int, width: int):
+        super().__init__()
+        self.proj = nn.Linear(n_prior_slots * dim, width)
+        nn.init.zeros_(self.proj.weight)
+        nn.init.zeros_(self.proj.bias)
+
+    def forward(self, s_p: torch.Tensor) -> torch.Tensor:
+        """(B, N_prior, D) corrected scene -> (B, W), added to the state token's embedding."""
+        return self.proj(s_p.float().flatten(1))
