@@ -85,3 +85,22 @@ def unit_stats() -> dict:
     """Identity normalization stats for the pre/post-processors of a tiny policy."""
     return {"observation.state": {"mean": torch.zeros(STATE_DIM), "std": torch.ones(STATE_DIM)},
             ACTION: {"mean": torch.zeros(ACTION_DIM), "std": torch.ones(ACTION_DIM)}}
+
+
+def unroll_window(cfg: EvoSceneConfig, index, episode, seed: int = 0, pad_calls=()) -> dict:
+    """A batch as lerobot-train reads it for train_prior_mode="bptt": `bptt_chunks` frames per observation,
+    `n_action_steps` frames apart, and the actions of all those calls; `pad_calls` mark calls past the episode."""
+    w, p, h = cfg.bptt_chunks, cfg.n_action_steps, cfg.chunk_size
+    batch = make_batch(cfg, b=len(index), seed=seed, time_steps=w, with_actions=False)
+    g = torch.Generator().manual_seed(seed + 1)
+    n = (w - 1) * p + h
+    batch[ACTION] = torch.randn(len(index), n, ACTION_DIM, generator=g)
+    batch[f"{ACTION}_is_pad"] = torch.zeros(len(index), n, dtype=torch.bool)
+    pad = torch.zeros(len(index), w, dtype=torch.bool)
+    for i in pad_calls:
+        pad[:, i] = True
+        batch[f"{ACTION}_is_pad"][:, i * p:] = True
+    batch[f"{OBS_STATE}_is_pad"] = pad
+    batch["index"] = torch.tensor(index)
+    batch["episode_index"] = torch.tensor(episode)
+    return batch

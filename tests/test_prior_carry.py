@@ -5,14 +5,13 @@ import logging
 
 import pytest
 import torch
-from helpers import fixed_noise, make_batch, tiny_config
-from test_truncated_bptt import W, window
+from helpers import fixed_noise, make_batch, tiny_config, unroll_window
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
 from lerobot_evoscene.model.prior_carry import GatedPriorCarry
 from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
 
-GATED = dict(prior_carry="gated", train_prior_mode="bptt", bptt_chunks=W, n_action_steps=2, chunk_size=4,
+GATED = dict(prior_carry="gated", train_prior_mode="bptt", bptt_chunks=3, n_action_steps=2, chunk_size=4,
              num_key_frames=2)
 
 
@@ -52,7 +51,7 @@ def test_replace_hands_on_the_scene_and_gated_mixes_in_the_prior_it_started_from
 
 def test_the_unroll_teaches_the_gate():
     p = build().train()
-    batch = window(p.config, [10, 20], [0, 0])
+    batch = unroll_window(p.config, [10, 20], [0, 0])
     loss, _ = p.forward(batch)
     loss.backward()
     assert p.model.prior_carry.gate.weight.grad.abs().sum() > 0

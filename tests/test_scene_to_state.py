@@ -6,8 +6,7 @@ import logging
 
 import pytest
 import torch
-from helpers import fixed_noise, make_batch, tiny_config
-from test_truncated_bptt import W, window
+from helpers import fixed_noise, make_batch, tiny_config, unroll_window
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
 from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
@@ -52,8 +51,8 @@ def test_once_trained_the_route_makes_the_actions_read_the_prior():
 
 
 def test_the_unrolled_action_loss_trains_the_route():
-    p = build(train_prior_mode="bptt", bptt_chunks=W).train()
-    loss, _ = p.forward(window(p.config, [10, 20], [0, 0]))
+    p = build(train_prior_mode="bptt", bptt_chunks=3).train()
+    loss, _ = p.forward(unroll_window(p.config, [10, 20], [0, 0]))
     loss.backward()
     assert p.model.scene_to_state.proj.weight.grad.abs().sum() > 0
 

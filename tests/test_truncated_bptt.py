@@ -3,7 +3,7 @@ so a later call's loss reaches the frames earlier calls saw; calls past the epis
 
 import pytest
 import torch
-from helpers import make_batch, tiny_config
+from helpers import make_batch, tiny_config, unroll_window
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
@@ -24,23 +24,6 @@ def build(**kw):
     return p
 
 
-def window(cfg, index, episode, seed=0, pad_calls=()):
-    """A windowed batch as lerobot-train reads it: W frames per observation, (W-1)P+H actions."""
-    batch = make_batch(cfg, b=len(index), seed=seed, time_steps=W, with_actions=False)
-    g = torch.Generator().manual_seed(seed + 1)
-    n = (W - 1) * P + H
-    batch[ACTION] = torch.randn(len(index), n, 4, generator=g)
-    batch[f"{ACTION}_is_pad"] = torch.zeros(len(index), n, dtype=torch.bool)
-    pad = torch.zeros(len(index), W, dtype=torch.bool)
-    for i in pad_calls:
-        pad[:, i] = True
-        batch[f"{ACTION}_is_pad"][:, i * P:] = True
-    batch[f"{OBS_STATE}_is_pad"] = pad
-    batch["index"] = torch.tensor(index)
-    batch["episode_index"] = torch.tensor(episode)
-    return batch
-
-
 def test_the_dataset_is_read_as_w_calls_p_frames_apart():
     cfg = build().config
     assert cfg.observation_delta_indices == [0, P, 2 * P]
@@ -49,7 +32,7 @@ def test_the_dataset_is_read_as_w_calls_p_frames_apart():
 
 def test_each_call_cuts_its_own_frame_and_actions():
     cfg = build().config
-    batch = window(cfg, [10, 20], [0, 1], pad_calls=(2,))
+    batch = unroll_window(cfg, [10, 20], [0, 1], pad_calls=(2,))
     calls = split_calls(batch, cfg)
     assert len(calls) == W
     key = cfg.image_keys[0]
@@ -66,7 +49,7 @@ def test_each_call_cuts_its_own_frame_and_actions():
 def last_call_pixel_grad(p):
     """Gradient at every frame's pixels of an unroll whose last call alone is inside the episode (so any
     gradient at earlier frames came through the written-back priors), and the logs."""
-    batch = window(p.config, [10, 20], [0, 0], pad_calls=(0, 1))
+    batch = unroll_window(p.config, [10, 20], [0, 0], pad_calls=(0, 1))
     batch[f"{ACTION}_is_pad"][:] = False
     key = p.config.image_keys[0]
     batch[key].requires_grad_(True)
@@ -95,7 +78,7 @@ def test_without_the_carried_graph_the_first_frame_gets_no_gradient(monkeypatch)
 
 def test_calls_past_the_episode_end_carry_no_loss():
     p = build()
-    batch = window(p.config, [10, 20], [0, 0], pad_calls=(2,))
+    batch = unroll_window(p.config, [10, 20], [0, 0], pad_calls=(2,))
     other = {k: (v.clone() if torch.is_tensor(v) else v) for k, v in batch.items()}
     other[ACTION][:, P + H:] += 5.0  # actions only the padded call reads
     other[OBS_STATE][:, 2] += 3.0
@@ -113,7 +96,7 @@ def test_calls_past_the_episode_end_carry_no_loss():
 @pytest.mark.parametrize("write_back_mode", ["euler", "deployed"])
 def test_integrating_write_backs_are_the_deployed_prior(write_back_mode):
     p = build(bptt_write_back=write_back_mode)
-    batch = window(p.config, [10, 20], [0, 0])
+    batch = unroll_window(p.config, [10, 20], [0, 0])
     call, _ = split_calls(batch, p.config)[0]
     inp = p._inputs(call, training=True)
     prior = p.model.first_chunk_prior(2)
@@ -132,7 +115,7 @@ def test_deployed_write_back_carries_no_gradient():
     p = build(bptt_write_back="deployed")
     grad, _ = last_call_pixel_grad(p)
     assert grad[:, 0].abs().sum() == 0 and grad[:, 1].abs().sum() == 0 and grad[:, 2].abs().sum() > 0
-    call, _ = split_calls(window(p.config, [10, 20], [0, 0]), p.config)[0]
+    call, _ = split_calls(unroll_window(p.config, [10, 20], [0, 0]), p.config)[0]
     inp = p._inputs(call, training=True)
     prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, p.model.first_chunk_prior(2))
     assert prefix.s_p.requires_grad and not write_back(p, prefix, inp, call).requires_grad
@@ -140,9 +123,9 @@ def test_deployed_write_back_carries_no_gradient():
 
 def test_the_next_unroll_starts_from_what_the_last_one_handed_on(tmp_path):
     p = build()
-    p.forward(window(p.config, [10], [0]))
+    p.forward(unroll_window(p.config, [10], [0]))
     assert sorted(p._prior_store._prior) == [10, 12, 14]  # every call's hand-on, under its own frame
-    _, logs = p.forward(window(p.config, [16, 30], [0, 0], seed=1))  # 16 reads 14; 30 finds nothing
+    _, logs = p.forward(unroll_window(p.config, [16, 30], [0, 0], seed=1))  # 16 reads 14; 30 finds nothing
     assert logs["stored_prior"] == 0.5
     p.save_pretrained(tmp_path / "train")
     again = EvoScenePolicy.from_pretrained(tmp_path / "train")
@@ -164,7 +147,7 @@ def test_scene_noise_scale_zero_makes_the_write_back_independent_of_the_noise_dr
     handed = {}
     for scale in (0.0, 1.0):
         p = build(bptt_write_back=write_back_mode, scene_noise_scale=scale)
-        batch = window(p.config, [10, 20], [0, 0])
+        batch = unroll_window(p.config, [10, 20], [0, 0])
         call, _ = split_calls(batch, p.config)[0]
         inp = p._inputs(call, training=True)
         with torch.no_grad():
@@ -193,7 +176,7 @@ def test_the_decision_call_weighs_its_loss_by_bptt_decision_weight(monkeypatch):
         return out
 
     monkeypatch.setattr(p, "chunk_loss", recorded)
-    batch = window(p.config, [10, 20, 30], [0, 1, 2])
+    batch = unroll_window(p.config, [10, 20, 30], [0, 1, 2])
     batch[f"{OBS_STATE}_is_pad"][2, 2] = True  # row 2's frame 34 is past its episode's end
     loss, logs = p.forward(batch, reduction="none")
     calls = torch.stack(per_call, dim=1)  # (B, W)
@@ -213,4 +196,4 @@ def test_decision_weighting_needs_an_unroll_and_the_datasets_records():
         tiny_config(train_prior_mode="bptt", bptt_decision_weight=0.0)
     p = build(bptt_decision_weight=4.0)  # no dataset_meta: nothing says where the decisions are
     with pytest.raises(EvoSceneInputError, match="without its metadata"):
-        p.forward(window(p.config, [10], [0]))
+        p.forward(unroll_window(p.config, [10], [0]))
