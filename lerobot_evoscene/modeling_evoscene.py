@@ -41,8 +41,14 @@ logger = logging.getLogger(__name__)
 
 TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
 # Modules beyond the paper whose initialisation is fixed, not random (model/prior_carry.py, model/scene_to_state.py):
-# a checkpoint saved without one loads with it at that initialisation, for fine-tuning.
-FIXED_INIT_PREFIXES = ("model.prior_carry.", "model.scene_to_state.")
+# a checkpoint saved without one loads with it at that initialisation, for fine-tuning, and says so.
+FIXED_INIT_MODULES = {
+    "model.prior_carry.": "The gated prior carry is not in the checkpoint (trained with prior_carry=\"replace\"); "
+                          "it starts at its fixed initialisation, g = prior_carry_init_keep = {keep:g}.",
+    "model.scene_to_state.": "The scene-to-state route is not in the checkpoint (trained with scene_to_state=false); "
+                             "it starts at zero, so the policy acts as that checkpoint did until it is trained.",
+}
+FIXED_INIT_PREFIXES = tuple(FIXED_INIT_MODULES)
 # Training prior modes that keep a ScenePriorStore (saved with, and resumed from, training checkpoints); "bptt"
 # starts each unroll from the scene the previous unroll of that episode handed on.
 STORED_PRIOR_MODES = ("stored", "bptt")
@@ -468,13 +474,9 @@ class EvoScenePolicy(PreTrainedPolicy):
         if missing_hooks:
             logger.warning("Training-only heads not in the checkpoint, freshly initialised: %d tensors "
                            "(e.g. %s)", len(missing_hooks), missing_hooks[:3])
-        if any(k.startswith("model.prior_carry.") for k in fixed_init):
-            logger.warning("The gated prior carry is not in the checkpoint (trained with prior_carry=\"replace\"); "
-                           "it starts at its fixed initialisation, g = prior_carry_init_keep = %g.",
-                           model.config.prior_carry_init_keep)
-        if any(k.startswith("model.scene_to_state.") for k in fixed_init):
-            logger.warning("The scene-to-state route is not in the checkpoint (trained with scene_to_state=false); "
-                           "it starts at zero, so the policy acts as that checkpoint did until it is trained.")
+        for prefix, message in FIXED_INIT_MODULES.items():
+            if any(k.startswith(prefix) for k in fixed_init):
+                logger.warning(message.format(keep=model.config.prior_carry_init_keep))
         if left_out:
             heads = sorted({k.split(".")[1] for k in left_out})
             logger.info("Left out training-only heads %s (%d tensors): not used at deployment.", heads,
