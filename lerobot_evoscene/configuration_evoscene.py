@@ -85,6 +85,9 @@ class EvoSceneConfig(PreTrainedConfig):
     # Beyond the paper (lerobot_evoscene/model/scene_to_state.py): the corrected scene s_p also enters the
     # expert's state token through a zero-initialised projection, a direct route to what the prior carries.
     scene_to_state: bool = False
+    # Learning-rate multiplier for the two modules above (the gate, the route): they start at a fixed, near-inert
+    # initialisation and are usually learnt in a short fine-tune from a checkpoint without them.
+    carry_lr_scale: float = 1.0
     # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
     # on in the previous pass over the data (lerobot_evoscene/scene_prior_store.py); "bptt" unrolls
     # `bptt_chunks` consecutive control calls with the gradient through each written-back prior
@@ -329,6 +332,17 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 "`scene_to_state`=true reads the prior slots' corrected scene s_p into the expert's state token, "
                 "but `scene_prefix`=false builds no prior slots; set scene_to_state=false with it."
+            )
+        if not self.carry_lr_scale > 0.0:
+            raise EvoSceneConfigError(
+                f"`carry_lr_scale` multiplies the learning rate of the gated carry and the scene-to-state route; it "
+                f"must be positive, got {self.carry_lr_scale}."
+            )
+        if self.carry_lr_scale != 1.0 and self.prior_carry == "replace" and not self.scene_to_state:
+            raise EvoSceneConfigError(
+                f"`carry_lr_scale`={self.carry_lr_scale} scales the gated carry's and the scene-to-state route's "
+                "learning rate, but neither is built (prior_carry=\"replace\", scene_to_state=false); set "
+                "prior_carry=\"gated\" or scene_to_state=true, or leave carry_lr_scale at 1.0."
             )
         if not 0.0 < self.prior_carry_init_keep < 1.0:
             raise EvoSceneConfigError(

@@ -122,7 +122,14 @@ class EvoScenePolicy(PreTrainedPolicy):
 
     # --- LeRobot API -------------------------------------------------------------------------------
     def get_optim_params(self):
-        return [p for p in self.parameters() if p.requires_grad]
+        trainable = [(n, p) for n, p in self.named_parameters() if p.requires_grad]
+        if self.config.carry_lr_scale == 1.0:
+            return [p for _, p in trainable]
+        # One group per learning rate; a scheduler's LambdaLR keeps their ratio.
+        carry = [p for n, p in trainable if n.startswith(FIXED_INIT_PREFIXES)]
+        rest = [p for n, p in trainable if not n.startswith(FIXED_INIT_PREFIXES)]
+        return [{"params": rest},
+                {"params": carry, "lr": self.config.optimizer_lr * self.config.carry_lr_scale}]
 
     def reset(self):
         """Start of an episode: clear the action queue and the recurrent prior of every batch row."""
