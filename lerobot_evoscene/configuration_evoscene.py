@@ -85,7 +85,10 @@ class EvoSceneConfig(PreTrainedConfig):
     # Beyond the paper (lerobot_evoscene/model/scene_to_state.py): the corrected scene s_p also enters the
     # expert's state token through a zero-initialised projection, a direct route to what the prior carries.
     scene_to_state: bool = False
-    # Learning-rate multiplier for the two modules above (the gate, the route): they start at a fixed, near-inert
+    # Beyond the paper (the same module): s_p also enters the keypoint features of the state token's input, where a
+    # checkpoint that reads a cue from its keypoints' presence already looks; needs keypoints routed to the state.
+    scene_to_keypoints: bool = False
+    # Learning-rate multiplier for the modules above (the gate, the route): they start at a fixed, near-inert
     # initialisation and are usually learnt in a short fine-tune from a checkpoint without them.
     carry_lr_scale: float = 1.0
     # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
@@ -333,16 +336,26 @@ class EvoSceneConfig(PreTrainedConfig):
                 "`scene_to_state`=true reads the prior slots' corrected scene s_p into the expert's state token, "
                 "but `scene_prefix`=false builds no prior slots; set scene_to_state=false with it."
             )
+        if self.scene_to_keypoints and not (self.scene_prefix and self.keypoints_per_view
+                                            and self.keypoint_route in ("state", "both")):
+            raise EvoSceneConfigError(
+                "`scene_to_keypoints`=true adds the prior slots' corrected scene s_p to the keypoint features of "
+                "the expert's state token, so it needs prior slots (scene_prefix=true) and keypoints routed to the "
+                f"state (keypoints_per_view > 0, keypoint_route \"state\" or \"both\"); got scene_prefix="
+                f"{self.scene_prefix}, keypoints_per_view={self.keypoints_per_view}, "
+                f"keypoint_route={self.keypoint_route!r}. Set those, or scene_to_keypoints=false."
+            )
         if not self.carry_lr_scale > 0.0:
             raise EvoSceneConfigError(
                 f"`carry_lr_scale` multiplies the learning rate of the gated carry and the scene-to-state route; it "
                 f"must be positive, got {self.carry_lr_scale}."
             )
-        if self.carry_lr_scale != 1.0 and self.prior_carry == "replace" and not self.scene_to_state:
+        if (self.carry_lr_scale != 1.0 and self.prior_carry == "replace" and not self.scene_to_state
+                and not self.scene_to_keypoints):
             raise EvoSceneConfigError(
-                f"`carry_lr_scale`={self.carry_lr_scale} scales the gated carry's and the scene-to-state route's "
-                "learning rate, but neither is built (prior_carry=\"replace\", scene_to_state=false); set "
-                "prior_carry=\"gated\" or scene_to_state=true, or leave carry_lr_scale at 1.0."
+                f"`carry_lr_scale`={self.carry_lr_scale} scales the gated carry's and the scene-to-state routes' "
+                "learning rate, but none is built (prior_carry=\"replace\", scene_to_state=false, "
+                "scene_to_keypoints=false); set prior_carry=\"gated\" or a route, or leave carry_lr_scale at 1.0."
             )
         if not 0.0 < self.prior_carry_init_keep < 1.0:
             raise EvoSceneConfigError(

@@ -47,6 +47,9 @@ FIXED_INIT_MODULES = {
                           "it starts at its fixed initialisation, g = prior_carry_init_keep = {keep:g}.",
     "model.scene_to_state.": "The scene-to-state route is not in the checkpoint (trained with scene_to_state=false); "
                              "it starts at zero, so the policy acts as that checkpoint did until it is trained.",
+    "model.scene_to_keypoints.": "The scene-to-keypoints route is not in the checkpoint (trained with "
+                                 "scene_to_keypoints=false); it starts at zero, so the policy acts as that "
+                                 "checkpoint did until it is trained.",
 }
 FIXED_INIT_PREFIXES = tuple(FIXED_INIT_MODULES)
 # Training prior modes that keep a ScenePriorStore (saved with, and resumed from, training checkpoints); "bptt"

@@ -67,7 +67,7 @@ def test_one_step_moves_the_carry_by_the_scaled_rate_and_the_rest_by_the_preset_
 
 @pytest.mark.parametrize("overrides, words", [
     (dict(carry_lr_scale=0.0), "must be positive"),
-    (dict(carry_lr_scale=5.0, scene_to_state=False, prior_carry="replace"), "neither is built"),
+    (dict(carry_lr_scale=5.0, scene_to_state=False, prior_carry="replace"), "none is built"),
 ])
 def test_refusals_say_what_to_set(overrides, words):
     with pytest.raises(EvoSceneConfigError, match=words):

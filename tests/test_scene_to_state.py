@@ -76,3 +76,64 @@ def test_a_checkpoint_without_the_route_loads_with_it_at_zero(tmp_path, caplog):
 def test_no_prior_slots_no_route():
     with pytest.raises(EvoSceneConfigError, match="scene_to_state"):
         tiny_config(scene_to_state=True, scene_prefix=False, scene_tokens=False, loss_hooks=[], prior_mode="cold")
+
+
+# The same route aimed at the keypoint features inside r_t (`scene_to_keypoints`).
+KEYPOINTED = dict(n_action_steps=2, chunk_size=4, num_key_frames=2, keypoints_per_view=2, keypoint_route="both",
+                  keypoint_presence=True)
+
+
+def build_keypointed(**kw):
+    torch.manual_seed(0)
+    return EvoScenePolicy(tiny_config(**{**KEYPOINTED, "scene_to_keypoints": True, **kw}))
+
+
+def test_the_keypoint_route_starts_at_zero_and_changes_no_action():
+    routed = build_keypointed()
+    plain = EvoScenePolicy(tiny_config(**KEYPOINTED))
+    plain.load_state_dict(routed.state_dict(), strict=False)
+    assert plain.model.scene_to_keypoints is None
+    assert routed.model.scene_to_keypoints.proj.out_features == routed.model.keypoints.state_features
+    batch, noise = make_batch(routed.config, with_actions=False), fixed_noise(routed, 2)
+    torch.testing.assert_close(first_actions(routed, batch, noise), first_actions(plain, batch, noise))
+
+
+def test_once_trained_the_keypoint_route_moves_the_actions_through_the_state_projection_only():
+    p = build_keypointed()
+    batch, noise = make_batch(p.config, with_actions=False), fixed_noise(p, 2)
+    prior = p.model.first_chunk_prior(2) + torch.randn(2, p.config.n_prior_slots, p.model.hidden_size)
+    weight = torch.randn_like(p.model.scene_to_keypoints.proj.weight) * 0.5
+
+    def route_effect():
+        with torch.no_grad():
+            p.model.scene_to_keypoints.proj.weight.copy_(weight)
+        routed = first_actions(p, batch, noise, prior)
+        with torch.no_grad():
+            p.model.scene_to_keypoints.proj.weight.zero_()
+        return (routed - first_actions(p, batch, noise, prior)).abs().mean()
+
+    assert route_effect() > 1e-3
+    kp = slice(p.model.state_in.in_features - p.model.keypoints.state_features, None)
+    with torch.no_grad():
+        p.model.state_in.weight[:, kp] = 0.0  # the keypoint columns of the state projection
+    assert route_effect() == 0
+
+
+def test_the_unrolled_action_loss_trains_the_keypoint_route_and_a_checkpoint_without_it_loads_at_zero(
+        tmp_path, caplog):
+    p = build_keypointed(train_prior_mode="bptt", bptt_chunks=3).train()
+    loss, _ = p.forward(unroll_window(p.config, [10, 20], [0, 0]))
+    loss.backward()
+    assert p.model.scene_to_keypoints.proj.weight.grad.abs().sum() > 0
+    EvoScenePolicy(tiny_config(**KEYPOINTED)).save_pretrained(tmp_path / "plain")
+    with caplog.at_level(logging.WARNING):
+        routed = EvoScenePolicy.from_pretrained(tmp_path / "plain",
+                                                config=tiny_config(**KEYPOINTED, scene_to_keypoints=True))
+    assert "scene-to-keypoints route is not in the checkpoint" in caplog.text
+    assert routed.model.scene_to_keypoints.proj.weight.abs().sum() == 0
+
+
+@pytest.mark.parametrize("bad", [dict(keypoints_per_view=0), dict(keypoint_route="prefix")])
+def test_no_keypoints_in_the_state_no_keypoint_route(bad):
+    with pytest.raises(EvoSceneConfigError, match="scene_to_keypoints"):
+        tiny_config(**{**KEYPOINTED, **bad, "scene_to_keypoints": True})

@@ -118,6 +118,8 @@ class EvoSceneModel(nn.Module):
         # Built only for the gated carry, so checkpoints with the paper's write-back keep their exact keys.
         self.prior_carry = GatedPriorCarry(d, cfg.prior_carry_init_keep) if cfg.prior_carry == "gated" else None
         self.scene_to_state = SceneToState(cfg.n_prior_slots, d, w) if cfg.scene_to_state else None
+        self.scene_to_keypoints = (SceneToState(cfg.n_prior_slots, d, self.keypoints.state_features)
+                                   if cfg.scene_to_keypoints else None)
 
     def carry(self, prior: torch.Tensor | None, scene: torch.Tensor) -> torch.Tensor:
         """The next prior from the one a chunk started from and its written-back scene (B, [K,] N_prior, D)."""
@@ -181,7 +183,10 @@ class EvoSceneModel(nn.Module):
         with torch.autocast(device_type=device_type, enabled=False) if device_type in ("cuda", "cpu") else nullcontext():
             r_t = state.float()
             if self.keypoints is not None and self.keypoints.to_state:
-                r_t = torch.cat([r_t, prefix.keypoints.float().flatten(1)], dim=1)
+                kp = prefix.keypoints.float().flatten(1)
+                if self.scene_to_keypoints is not None:
+                    kp = kp + self.scene_to_keypoints(prefix.s_p)
+                r_t = torch.cat([r_t, kp], dim=1)
             scene = self.scene_in(scene_t.float().reshape(b, k * n, d)) + self.scene_token_embed
             if self.scene_offset_embed is not None:
                 off = as_batch_offsets(self.cfg.key_frame_offsets if offsets is None else offsets, b, scene.device)

@@ -36,6 +36,28 @@ from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 CALLS = ("last_cue_call", "first_delay_call", "decision_call")
 FOLDS = 5
+STATES = ("prior", "s_p", "state_in", "route", "keypoint_route")
+
+
+class StateTokenInputs:
+    """The last output of the expert's state projection and scene-to-state route (row 0): the two parts of the
+    state token r_t's embedding at the latest control call (every Euler step of a call sees the same ones)."""
+
+    def __init__(self, model):
+        self.kept: dict = {}
+        self._handles = [module.register_forward_hook(self._keep(name)) for name, module in
+                         (("state_in", model.state_in), ("route", getattr(model, "scene_to_state", None)),
+                          ("keypoint_route", getattr(model, "scene_to_keypoints", None)))
+                         if module is not None]
+
+    def _keep(self, name: str):
+        def hook(_module, _inputs, output):
+            self.kept[name] = output[0].detach().flatten().float().numpy().copy()
+        return hook
+
+    def take(self) -> dict:
+        kept, self.kept = self.kept, {}
+        return kept
 
 
 def episode_states(policy, pre, post, env, seed: int) -> dict:
@@ -55,14 +77,17 @@ def episode_states(policy, pre, post, env, seed: int) -> dict:
         at[step] = "first_delay_call" if j == 0 else f"delay_call_{j + 1}"
     policy.reset()
     kept, success = {}, False
+    token = StateTokenInputs(policy.model)
     for step in range(env.unwrapped._max_episode_steps):
         calls = step % period == 0
         prior = policy.scene_prior if calls else None
         action = policy_step_action(policy, pre, post, env, obs)
+        if calls:
+            parts = token.take()
         if calls and step in at:
             s_p = policy.last_chunk_info["s_p"]
             kept[at[step]] = {"prior": None if prior is None else prior[0].flatten().float().numpy().copy(),
-                              "s_p": s_p[0].flatten().float().numpy().copy()}
+                              "s_p": s_p[0].flatten().float().numpy().copy(), **parts}
         obs, _, terminated, truncated, info = env.step(action)
         success = bool(info.get("is_success", False))
         if terminated or truncated:
@@ -85,6 +110,26 @@ def held_out_accuracy(x: np.ndarray, labels: np.ndarray, seed: int = 0) -> float
     return right / len(x)
 
 
+def cue_gap_and_share(x: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
+    """(largest distance between two answers' mean states, fraction of the states' variance the answer explains).
+    Both are biased up by the sampling noise of the means (wide states, few episodes): `shuffled_floor` is that
+    bias."""
+    classes = np.unique(labels)
+    means = np.stack([x[labels == c].mean(0) for c in classes])
+    gap = max(float(np.linalg.norm(means[i] - means[j])) for i in range(len(classes)) for j in range(i + 1, len(classes)))
+    centred = x - x.mean(0)
+    total = float((centred ** 2).sum())
+    between = float(sum((labels == c).sum() * ((m - x.mean(0)) ** 2).sum() for c, m in zip(classes, means)))
+    return gap, between / total if total > 0 else 0.0
+
+
+def shuffled_floor(x: np.ndarray, labels: np.ndarray, repeats: int = 20, seed: int = 0) -> tuple[float, float]:
+    """cue_gap_and_share with the answers shuffled over episodes (mean of `repeats`): what a state that holds no
+    cue scores."""
+    rng = np.random.default_rng(seed)
+    return tuple(float(v) for v in np.mean([cue_gap_and_share(x, rng.permutation(labels)) for _ in range(repeats)], 0))
+
+
 def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str = "", resolution: int = 96,
               msaa_samples: int = 0, policy_args: dict | None = None) -> dict:
     # What is probed is the carried prior, whatever the checkpoint deploys with; the task re-observes when
@@ -105,11 +150,12 @@ def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str
               "policy_args": policy_args,
               "success_pc": round(100 * float(np.mean([r["success"] for r in rows])), 1),
               "majority_answer_pc": majority_pc([r["answer"] for r in rows]), "folds": FOLDS, "held_out_pc": {},
-              "held_out_episodes": {}, "subset_majority_answer_pc": {}}
+              "held_out_episodes": {}, "subset_majority_answer_pc": {}, "cue_gap": {}, "cue_share": {},
+              "shuffled_cue_gap": {}, "shuffled_cue_share": {}, "rms_norm": {}}
     later_delay = sorted({c for r in rows for c in r["states"] if c not in CALLS},
                          key=lambda c: int(c.rsplit("_", 1)[1]))
     for call in (*CALLS[:2], *later_delay, CALLS[2]):
-        for state in ("prior", "s_p"):
+        for state in STATES:
             # Episodes without this state drop out of its probe only: a one-period cue's last call has no prior
             # before it, and an episode that ended early (a touch) has no later calls.
             have = [r for r in rows if r["states"].get(call, {}).get(state) is not None]
@@ -120,6 +166,11 @@ def cue_probe(checkpoint: Path, task: str, episodes: int, seed: int, events: str
             result["held_out_pc"][key] = round(100 * held_out_accuracy(x, labels, seed), 1)
             result["held_out_episodes"][key] = len(have)
             result["subset_majority_answer_pc"][key] = majority_pc(labels)
+            gap, share = cue_gap_and_share(x, labels)
+            result["cue_gap"][key], result["cue_share"][key] = round(gap, 5), round(share, 4)
+            gap, share = shuffled_floor(x, labels, seed=seed)
+            result["shuffled_cue_gap"][key], result["shuffled_cue_share"][key] = round(gap, 5), round(share, 4)
+            result["rms_norm"][key] = round(float(np.sqrt((x ** 2).sum(1).mean())), 5)
     return result
 
 
@@ -141,7 +192,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"success {r['success_pc']}%; majority answer {r['majority_answer_pc']}% of {r['episodes']} episodes")
     for k, v in r["held_out_pc"].items():
         print(f"  {k:24s} held-out cue accuracy {v:.1f}% of {r['held_out_episodes'][k]} episodes "
-              f"(majority answer {r['subset_majority_answer_pc'][k]:.1f}%)")
+              f"(majority answer {r['subset_majority_answer_pc'][k]:.1f}%); cue gap {r['cue_gap'][k]:.4g} "
+              f"(shuffled {r['shuffled_cue_gap'][k]:.4g}), share {r['cue_share'][k]:.3f} "
+              f"(shuffled {r['shuffled_cue_share'][k]:.3f}), RMS norm {r['rms_norm'][k]:.4g}")
     if a.out:
         write_json(a.out, r)
 
