@@ -77,3 +77,8 @@ def test_the_state_token_inputs_are_what_the_expert_adds():
     np.testing.assert_allclose(kept["route"], route.numpy(), rtol=1e-5, atol=1e-6)
     assert kept["state_in"].shape == kept["route"].shape
     assert token.take() == {}  # taken once: the next call starts empty
+    token.close()
+    with torch.no_grad():
+        p.model.sample(inp.images, inp.lang_tokens, inp.lang_mask, p.model.first_chunk_prior(2), inp.state,
+                       noise[0], noise[1])
+    assert token.take() == {}  # closed: the policy carries no hook into the next episode

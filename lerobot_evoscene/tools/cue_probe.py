@@ -59,6 +59,12 @@ class StateTokenInputs:
         kept, self.kept = self.kept, {}
         return kept
 
+    def close(self) -> None:
+        """Remove the hooks (one episode's probe must not leave them on the policy for the next)."""
+        for handle in self._handles:
+            handle.remove()
+        self._handles = []
+
 
 def episode_states(policy, pre, post, env, seed: int) -> dict:
     """One episode with the recurrent prior: the answer, success, and (prior, s_p) at each of CALLS."""
@@ -92,6 +98,7 @@ def episode_states(policy, pre, post, env, seed: int) -> dict:
         success = bool(info.get("is_success", False))
         if terminated or truncated:
             break
+    token.close()
     return {"seed": seed, "answer": task.answer(), "success": success, "states": kept}
 
 
