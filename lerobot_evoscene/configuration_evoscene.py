@@ -88,7 +88,7 @@ class EvoSceneConfig(PreTrainedConfig):
     # Beyond the paper (the same module): s_p also enters the keypoint features of the state token's input, where a
     # checkpoint that reads a cue from its keypoints' presence already looks; needs keypoints routed to the state.
     scene_to_keypoints: bool = False
-    # Learning-rate multiplier for the modules above (the gate, the route): they start at a fixed, near-inert
+    # Learning-rate multiplier for the modules above (the gate, the routes): they start at a fixed, near-inert
     # initialisation and are usually learnt in a short fine-tune from a checkpoint without them.
     carry_lr_scale: float = 1.0
     # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
@@ -336,8 +336,7 @@ class EvoSceneConfig(PreTrainedConfig):
                 "`scene_to_state`=true reads the prior slots' corrected scene s_p into the expert's state token, "
                 "but `scene_prefix`=false builds no prior slots; set scene_to_state=false with it."
             )
-        if self.scene_to_keypoints and not (self.scene_prefix and self.keypoints_per_view
-                                            and self.keypoint_route in ("state", "both")):
+        if self.scene_to_keypoints and not (self.scene_prefix and self.keypoints_in_state):
             raise EvoSceneConfigError(
                 "`scene_to_keypoints`=true adds the prior slots' corrected scene s_p to the keypoint features of "
                 "the expert's state token, so it needs prior slots (scene_prefix=true) and keypoints routed to the "
@@ -477,7 +476,7 @@ class EvoSceneConfig(PreTrainedConfig):
                 "set `pretrained_backbone_path` to its Qwen2.5-VL folder (LingBot-VLA's `tokenizer_path`), or "
                 "`tokenizer_name` explicitly."
             )
-        if self.keypoints_per_view and self.keypoint_route in ("state", "both"):
+        if self.keypoints_in_state:
             raise EvoSceneConfigError(
                 f"`keypoint_route`={self.keypoint_route!r} widens the state token's input beyond the robot state, "
                 "which LingBot-VLA's state projection does not read; use keypoint_route=\"prefix\" or "
@@ -488,6 +487,11 @@ class EvoSceneConfig(PreTrainedConfig):
         value = getattr(self, name)
         if value not in allowed:
             raise EvoSceneConfigError(f"`{name}`={value!r} is not supported; choose one of {list(allowed)}.")
+
+    @property
+    def keypoints_in_state(self) -> bool:
+        """Keypoints are built and widen the expert's state token input (model/visual_keypoints.py's to_state)."""
+        return bool(self.keypoints_per_view) and self.keypoint_route in ("state", "both")
 
     # --- LeRobot hooks ------------------------------------------------------------------------------
     @property

@@ -52,12 +52,12 @@ class StateTokenInputs:
 
     def _keep(self, name: str):
         def hook(_module, _inputs, output):
-            self.kept[name] = output[0].detach().flatten().float().numpy().copy()
+            self.kept[name] = output[0].detach()  # converted once, in take(): the hook fires at every Euler step
         return hook
 
     def take(self) -> dict:
         kept, self.kept = self.kept, {}
-        return kept
+        return {name: t.flatten().float().numpy().copy() for name, t in kept.items()}
 
     def close(self) -> None:
         """Remove the hooks (one episode's probe must not leave them on the policy for the next)."""
@@ -124,9 +124,9 @@ def cue_gap_and_share(x: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
     classes = np.unique(labels)
     means = np.stack([x[labels == c].mean(0) for c in classes])
     gap = max(float(np.linalg.norm(means[i] - means[j])) for i in range(len(classes)) for j in range(i + 1, len(classes)))
-    centred = x - x.mean(0)
-    total = float((centred ** 2).sum())
-    between = float(sum((labels == c).sum() * ((m - x.mean(0)) ** 2).sum() for c, m in zip(classes, means)))
+    mean = x.mean(0)
+    total = float(((x - mean) ** 2).sum())
+    between = float(sum((labels == c).sum() * ((m - mean) ** 2).sum() for c, m in zip(classes, means)))
     return gap, between / total if total > 0 else 0.0
 
 
