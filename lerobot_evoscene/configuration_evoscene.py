@@ -88,6 +88,12 @@ class EvoSceneConfig(PreTrainedConfig):
     # Beyond the paper (the same module): s_p also enters the keypoint features of the state token's input, where a
     # checkpoint that reads a cue from its keypoints' presence already looks; needs keypoints routed to the state.
     scene_to_keypoints: bool = False
+    # Beyond the paper, privileged (lerobot_evoscene/supervision/cue_recall.py): weight of a loss that trains the
+    # scene-to-keypoints route to write back the keypoint features a counterfactual recording with the cue kept in
+    # view shows at the same frame. 0: off. `cue_recall_targets`: that file; empty, the training dataset's
+    # <root>/teachers/cue_recall.safetensors (lerobot_evoscene.data.cue_recall_targets writes it).
+    cue_recall_weight: float = 0.0
+    cue_recall_targets: str = ""
     # Learning-rate multiplier for the modules above (the gate, the routes): they start at a fixed, near-inert
     # initialisation and are usually learnt in a short fine-tune from a checkpoint without them.
     carry_lr_scale: float = 1.0
@@ -343,6 +349,16 @@ class EvoSceneConfig(PreTrainedConfig):
                 f"state (keypoints_per_view > 0, keypoint_route \"state\" or \"both\"); got scene_prefix="
                 f"{self.scene_prefix}, keypoints_per_view={self.keypoints_per_view}, "
                 f"keypoint_route={self.keypoint_route!r}. Set those, or scene_to_keypoints=false."
+            )
+        if not self.cue_recall_weight >= 0.0:
+            raise EvoSceneConfigError(
+                f"`cue_recall_weight` must be >= 0 (got {self.cue_recall_weight}); 0 turns cue recall off."
+            )
+        if self.cue_recall_weight and not self.scene_to_keypoints:
+            raise EvoSceneConfigError(
+                f"`cue_recall_weight`={self.cue_recall_weight} trains the scene-to-keypoints route, but "
+                "scene_to_keypoints=false builds none; set scene_to_keypoints=true (with keypoints in the state) "
+                "or cue_recall_weight=0."
             )
         if not self.carry_lr_scale > 0.0:
             raise EvoSceneConfigError(

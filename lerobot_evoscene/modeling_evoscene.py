@@ -100,6 +100,11 @@ class EvoScenePolicy(PreTrainedPolicy):
         # Training only: lerobot-train passes the dataset's metadata; a reloaded policy for eval has none.
         self._decision_calls = (DecisionCalls.from_dataset_meta(dataset_meta)
                                 if config.bptt_decision_weight != 1.0 and dataset_meta is not None else None)
+        self._cue_recall = None
+        if config.cue_recall_weight:
+            from lerobot_evoscene.supervision.cue_recall import load_for_training
+
+            self._cue_recall = load_for_training(config, dataset_meta, self.image_keys, self.model.keypoints)
         self._scene_state = RecurrentSceneState(config.key_frame_offsets, config.chunk_size, config.n_action_steps)
         self._replanner = MismatchReplanner(config.replan_mismatch, config.key_frame_offsets, config.n_action_steps)
         self.init_rtc_processor()
@@ -434,6 +439,19 @@ class EvoScenePolicy(PreTrainedPolicy):
                 term = hook(ctx)
                 per_sample = per_sample + hook.weight * (term if term.ndim else term.expand(b))
                 logs[name] = term.mean().item()
+        if cfg.cue_recall_weight and self.training:
+            from lerobot_evoscene.supervision.cue_recall import cue_recall_loss
+
+            if self._cue_recall is None:
+                raise EvoSceneInputError(
+                    f"`cue_recall_weight`={cfg.cue_recall_weight} trains against the dataset's lit keypoint "
+                    "features, but the policy was built without its metadata; lerobot-train passes it "
+                    "(make_policy(cfg, ds_meta=...)). To train without, set cue_recall_weight=0."
+                )
+
+            recall = cue_recall_loss(self.model, prefix, self._cue_recall.lookup(batch["index"]))
+            per_sample = per_sample + cfg.cue_recall_weight * recall
+            logs["cue_recall"] = recall.mean().item()
         return per_sample, logs, prefix, z0
 
     # --- checkpoints -------------------------------------------------------------------------------
