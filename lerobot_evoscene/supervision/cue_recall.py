@@ -21,15 +21,14 @@ reads it.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import torch
 from safetensors import safe_open
-from safetensors.torch import save_file
 from torch import Tensor
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
+from lerobot_evoscene.teachers.cache import row_of_index, save_tensors
 
 DEFAULT_FILE = Path("teachers") / "cue_recall.safetensors"  # under the dataset root it is a target for
 
@@ -45,16 +44,10 @@ class CueRecallTargets:
         self.index = index.long()
         self.keypoints = keypoints.float()  # (N, V, K, F)
         self.metadata = dict(metadata)
-        self._row_of = torch.full((int(self.index.max()) + 1 if len(self.index) else 0,), -1, dtype=torch.long)
-        self._row_of[self.index] = torch.arange(len(self.index))
+        self._row_of = row_of_index(self.index)
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        save_file({"index": self.index, "keypoints": self.keypoints.contiguous()}, str(tmp), metadata=self.metadata)
-        os.replace(tmp, path)
-        return path
+        return save_tensors({"index": self.index, "keypoints": self.keypoints}, path, self.metadata)
 
     @classmethod
     def load(cls, path: str | Path) -> CueRecallTargets:

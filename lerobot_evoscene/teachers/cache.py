@@ -48,6 +48,23 @@ def precompute_command(root: Any, repo_id: Any, config: Any) -> str:
     return cmd
 
 
+def row_of_index(index: torch.Tensor) -> torch.Tensor:
+    """Global frame index -> row of a per-frame file (-1 where the file has none)."""
+    rows = torch.full((int(index.max()) + 1 if len(index) else 0,), -1, dtype=torch.long)
+    rows[index] = torch.arange(len(index))
+    return rows
+
+
+def save_tensors(tensors: dict[str, torch.Tensor], path: str | Path, metadata: dict[str, str]) -> Path:
+    """A safetensors file written whole or not at all: a crashed precompute never leaves half a file behind."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp), metadata=metadata)
+    os.replace(tmp, path)
+    return path
+
+
 class TeacherCache:
     def __init__(self, index: torch.Tensor, last_index: torch.Tensor, depth: torch.Tensor, scene: torch.Tensor,
                  metadata: dict[str, str]):
@@ -57,17 +74,12 @@ class TeacherCache:
         self.scene = scene.float()
         self.metadata = dict(metadata)
         self.camera_keys: list[str] = json.loads(self.metadata["camera_keys"])  # parsed once: targets() runs per step
-        self._row_of = torch.full((int(self.index.max()) + 1 if len(self.index) else 0,), -1, dtype=torch.long)
-        self._row_of[self.index] = torch.arange(len(self.index))
+        self._row_of = row_of_index(self.index)
 
     # --- files -------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        save_file({"index": self.index, "last_index": self.last_index, "depth": self.depth.contiguous(),
-                   "scene": self.scene.contiguous()}, str(tmp), metadata=self.metadata)
-        os.replace(tmp, path)  # a crashed precompute never leaves a half-written cache behind
+        return save_tensors({"index": self.index, "last_index": self.last_index, "depth": self.depth,
+                             "scene": self.scene}, path, self.metadata)
         return path
 
     @classmethod
