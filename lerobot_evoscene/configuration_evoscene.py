@@ -25,7 +25,6 @@ TIME_SAMPLINGS = ("uniform", "beta")
 DTYPES = ("float32", "bfloat16")
 KEYPOINT_ROUTES = ("prefix", "state", "both")
 EXPERT_TIME_CONDITIONINGS = ("mlp", "sinusoidal", "mlp_silu")
-CUE_RECALL_TARGETS = ("keypoints", "scene")  # see lerobot_evoscene/supervision/cue_recall.py
 KEY_FRAME_SAMPLINGS = ("fixed", "sampled")  # see lerobot_evoscene/model/key_frame_offsets.py
 
 
@@ -95,9 +94,6 @@ class EvoSceneConfig(PreTrainedConfig):
     # <root>/teachers/cue_recall.safetensors (lerobot_evoscene.data.cue_recall_targets writes it).
     cue_recall_weight: float = 0.0
     cue_recall_targets: str = ""
-    # What is recalled: "keypoints" the scene-to-keypoints route's keypoint features; "scene" the corrected scene
-    # s_p that the same checkpoint computes on the lit frame.
-    cue_recall_target: str = "keypoints"
     # Learning-rate multiplier for the modules above (the gate, the routes): they start at a fixed, near-inert
     # initialisation and are usually learnt in a short fine-tune from a checkpoint without them.
     carry_lr_scale: float = 1.0
@@ -358,16 +354,7 @@ class EvoSceneConfig(PreTrainedConfig):
             raise EvoSceneConfigError(
                 f"`cue_recall_weight` must be >= 0 (got {self.cue_recall_weight}); 0 turns cue recall off."
             )
-        if self.cue_recall_target not in CUE_RECALL_TARGETS:
-            raise EvoSceneConfigError(
-                f"`cue_recall_target` must be one of {CUE_RECALL_TARGETS}, got {self.cue_recall_target!r}."
-            )
-        if self.cue_recall_weight and self.cue_recall_target == "scene" and not self.scene_prefix:
-            raise EvoSceneConfigError(
-                "`cue_recall_target`=\"scene\" trains the prior slots' corrected scene s_p, but scene_prefix=false "
-                "builds none; set scene_prefix=true or cue_recall_weight=0."
-            )
-        if self.cue_recall_weight and self.cue_recall_target == "keypoints" and not self.scene_to_keypoints:
+        if self.cue_recall_weight and not self.scene_to_keypoints:
             raise EvoSceneConfigError(
                 f"`cue_recall_weight`={self.cue_recall_weight} trains the scene-to-keypoints route, but "
                 "scene_to_keypoints=false builds none; set scene_to_keypoints=true (with keypoints in the state) "

@@ -104,8 +104,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         if config.cue_recall_weight:
             from lerobot_evoscene.supervision.cue_recall import load_for_training
 
-            self._cue_recall = load_for_training(config, dataset_meta, self.image_keys, self.model.keypoints,
-                                                 (config.n_prior_slots, self.model.hidden_size))
+            self._cue_recall = load_for_training(config, dataset_meta, self.image_keys, self.model.keypoints)
         self._scene_state = RecurrentSceneState(config.key_frame_offsets, config.chunk_size, config.n_action_steps)
         self._replanner = MismatchReplanner(config.replan_mismatch, config.key_frame_offsets, config.n_action_steps)
         self.init_rtc_processor()
@@ -450,7 +449,7 @@ class EvoScenePolicy(PreTrainedPolicy):
                     "(make_policy(cfg, ds_meta=...)). To train without, set cue_recall_weight=0."
                 )
 
-            recall = cue_recall_loss(self.model, prefix, self._cue_recall, batch["index"], cfg.cue_recall_target)
+            recall = cue_recall_loss(self.model, prefix, self._cue_recall.lookup(batch["index"]))
             per_sample = per_sample + cfg.cue_recall_weight * recall
             logs["cue_recall"] = recall.mean().item()
         return per_sample, logs, prefix, z0

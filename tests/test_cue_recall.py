@@ -25,8 +25,7 @@ def write_targets(root, frames: int, seed: int = 0) -> CueRecallTargets:
     g = torch.Generator().manual_seed(seed)
     targets = CueRecallTargets(torch.arange(frames), torch.randn(frames, *FEATURES, generator=g),
                                {"camera_keys": '["observation.images.head", "observation.images.wrist", '
-                                               '"observation.images.external"]'},
-                               scene=torch.randn(frames, 4, 64, generator=g))  # tiny_config's prior slots
+                                               '"observation.images.external"]'})
     targets.save(default_targets_path(root))
     return targets
 
@@ -52,7 +51,7 @@ def test_the_recall_trains_the_route_and_leaves_the_stem_alone(tmp_path):
     batch["index"] = torch.tensor([4, 9])
     inp = p._inputs(batch, True)
     prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, p.model.first_chunk_prior(2))
-    recall = cue_recall_loss(p.model, prefix, p._cue_recall, batch["index"])
+    recall = cue_recall_loss(p.model, prefix, p._cue_recall.lookup(batch["index"]))
     assert recall.shape == (2,) and bool((recall > 0).all())
     recall.sum().backward()
     assert p.model.scene_to_keypoints.proj.bias.grad.abs().sum() > 0
@@ -67,20 +66,7 @@ def test_a_route_that_writes_the_lit_features_back_has_no_recall_loss(tmp_path):
         prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, p.model.first_chunk_prior(1))
         target = p._cue_recall.lookup(torch.tensor([5]))
         p.model.scene_to_keypoints.proj.bias.copy_((target - prefix.keypoints.flatten(1))[0])
-        assert cue_recall_loss(p.model, prefix, p._cue_recall, torch.tensor([5])).item() < 1e-10
-
-
-def test_scene_recall_trains_the_corrected_scene_through_the_carried_prior(tmp_path):
-    p = build(tmp_path, cue_recall_target="scene").train()
-    batch = make_batch(p.config)
-    inp = p._inputs(batch, True)
-    prior = (p.model.first_chunk_prior(2) + torch.randn(2, 4, 64)).detach().requires_grad_(True)  # carried
-    prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior)
-    recall = cue_recall_loss(p.model, prefix, p._cue_recall, torch.tensor([3, 8]), "scene")
-    torch.testing.assert_close(recall, ((prefix.s_p - p._cue_recall.scene[[3, 8]]) ** 2).mean(dim=(1, 2)))
-    recall.sum().backward()
-    assert prior.grad.abs().sum() > 0  # reaches the call that wrote the prior
-    assert p.model.scene_to_keypoints.proj.weight.grad is None  # the keypoint route is not its target
+        assert cue_recall_loss(p.model, prefix, target).item() < 1e-10
 
 
 def test_the_recall_joins_the_training_loss_at_its_weight(tmp_path):
@@ -99,8 +85,6 @@ def test_the_recall_joins_the_training_loss_at_its_weight(tmp_path):
 def test_refusals(tmp_path):
     with pytest.raises(EvoSceneConfigError, match="scene_to_keypoints=false builds none"):
         tiny_config(cue_recall_weight=1.0)
-    with pytest.raises(EvoSceneConfigError, match="must be one of"):
-        tiny_config(**RECALL, cue_recall_target="actions")
     with pytest.raises(EvoSceneConfigError, match="must be >= 0"):
         tiny_config(**RECALL, cue_recall_weight=-1.0)
     with pytest.raises(EvoSceneConfigError, match="does not exist.*cue_recall_targets"):
@@ -128,7 +112,6 @@ def test_a_reloaded_policy_needs_no_targets_and_training_without_them_is_refused
 
 def test_lit_targets_agree_with_the_dark_recording_until_the_cue_is_hidden(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_evoscene.data.cue_recall_targets import write_cue_recall_targets
     from lerobot_evoscene.data.episode_events import read_episode_record
@@ -146,25 +129,19 @@ def test_lit_targets_agree_with_the_dark_recording_until_the_cue_is_hidden(tmp_p
         OBS_STATE: PolicyFeature(FeatureType.STATE, tuple(dark.meta.features[OBS_STATE]["shape"]))},
         output_features={ACTION: PolicyFeature(FeatureType.ACTION, tuple(dark.meta.features[ACTION]["shape"]))})
     torch.manual_seed(0)
-    pre, post = make_pre_post_processors(cfg, dataset_stats=dark.meta.stats)
-    for part in (EvoScenePolicy(cfg), pre, post):
-        part.save_pretrained(tmp_path / "ckpt")
+    EvoScenePolicy(cfg).save_pretrained(tmp_path / "ckpt")
     path = write_cue_recall_targets(tmp_path / "ckpt", lit_root, dark_root, "local/rs", progress=False)
     assert path == default_targets_path(dark_root)
 
     lit = CueRecallTargets.load(path)
     policy = EvoScenePolicy.from_pretrained(str(tmp_path / "ckpt")).eval()
     with torch.no_grad():
-        batch = pre(next(iter(torch.utils.data.DataLoader(dark, batch_size=len(dark)))))
-        inp = policy._inputs(batch, training=False)
-        own = policy.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask,
-                                         policy.model.first_chunk_prior(len(dark)))
+        frames = [dark[i] for i in range(len(dark))]
+        own = policy.model.keypoints([torch.stack([f[c] for f in frames]) for c in policy.image_keys]).flatten(1)
     hide = read_episode_record(dark_root, 0)["facts"]["cue_steps"]
-    frames = torch.arange(len(dark))
-    for what, mine in (("keypoints", own.keypoints.flatten(1)), ("scene", own.s_p.flatten(1))):
-        gap = (lit.lookup(frames, what).flatten(1) - mine).abs().amax(dim=1)
-        assert float(gap[:hide].max()) < 1e-4, what  # the same frames while the lamp is lit in both
-        assert bool((gap[hide:] > 1e-3).all()), what  # the lamp in one and not the other
+    gap = (lit.lookup(torch.arange(len(dark))) - own).abs().amax(dim=1)
+    assert float(gap[:hide].max()) < 1e-4  # the same frames while the lamp is lit in both
+    assert bool((gap[hide:] > 1e-3).all())  # the lamp in one and not the other
 
     record_suite(tmp_path / "other", "local/rs", **{**kw, "seed": 6}, events="show:cue@cue")
     with pytest.raises(EvoSceneConfigError, match="not the dark recording.*episode 0 records"):

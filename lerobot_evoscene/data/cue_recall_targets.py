@@ -8,8 +8,7 @@ training on the dark recording of the same episodes.
 Writes ``<DATA>/teachers/cue_recall.safetensors``. The two recordings must be the same episodes frame for frame:
 the suite's experts act on the hidden fact, never on what the cameras show, so keeping the cue in view changes
 the frames and nothing else; the robot states are compared and a mismatch is refused. CKPT's keypoint stem
-(a checkpoint trained with the cue in view reads it from there) and its corrected scene s_p on each lit frame
-give the targets; it is not trained further.
+(a checkpoint trained with the cue in view reads it from there) gives the targets; it is not trained further.
 """
 
 from __future__ import annotations
@@ -78,33 +77,25 @@ def write_cue_recall_targets(checkpoint: str | Path, lit_root: str | Path, root:
     dark = LeRobotDataset(repo_id, root=root, video_backend=video_backend())
     lit = LeRobotDataset(repo_id, root=lit_root, video_backend=video_backend())
     check_same_episodes(_columns(dark), _columns(lit), root, lit_root)
-    from lerobot.policies.factory import make_pre_post_processors
-
     policy = EvoScenePolicy.from_pretrained(str(checkpoint)).eval()
+    stem = policy.model.keypoints
+    if stem is None:
+        raise EvoSceneConfigError(f"The checkpoint at {checkpoint} has no visual keypoints (keypoints_per_view=0).")
     missing = [k for k in policy.image_keys if k not in lit.meta.camera_keys]
     if missing:
         raise EvoSceneConfigError(f"Cameras {missing} of the checkpoint are not in the lit recording at {lit_root}.")
-    pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
-    model = policy.model
 
     loader = torch.utils.data.DataLoader(lit, batch_size=batch_size, shuffle=False, num_workers=0)
-    index, keypoints, scene = [], [], []
+    index, keypoints = [], []
     with torch.no_grad(), tqdm(total=len(lit), desc="cue recall targets", unit="frame", disable=not progress) as bar:
         for batch in loader:
+            keypoints.append(stem([batch[k].float() for k in policy.image_keys]).cpu())
             index.append(batch["index"].reshape(-1).long())
-            inp = policy._inputs(pre(batch), training=False)
-            # The lit frame as the checkpoint sees it at an episode's first call (no carried scene).
-            prefix = model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask,
-                                         model.first_chunk_prior(inp.batch_size))
-            keypoints.append(prefix.keypoints.float().cpu() if prefix.keypoints is not None
-                             else torch.zeros(inp.batch_size, 0, 0, 0))
-            if model.scene_prefix is not None:
-                scene.append(prefix.s_p.float().cpu())
             bar.update(len(index[-1]))
     metadata = {"camera_keys": json.dumps(policy.image_keys), "checkpoint": str(checkpoint),
                 "lit_root": str(lit_root)}
-    path = CueRecallTargets(torch.cat(index), torch.cat(keypoints), metadata,
-                            torch.cat(scene) if scene else None).save(output or default_targets_path(dark.root))
+    path = CueRecallTargets(torch.cat(index), torch.cat(keypoints), metadata).save(
+        output or default_targets_path(dark.root))
     logger.info("Wrote the lit keypoints of %d frames to %s", len(lit), path)
     return path
 

@@ -16,12 +16,6 @@ lit recording's, read from a file (data/cue_recall_targets.py). Where the cue is
 route is trained to add nothing; after it goes out the route must write the cue back, which only a carried
 prior that kept it can do. Like the privileged sim teacher, the target needs the simulator: deployment never
 reads it.
-
-With `cue_recall_target="scene"` the target is instead the corrected scene s_p the same checkpoint computes on
-the lit frame (from its first-chunk prior): L = mean (s_p - s_p^lit)², with the gradient into the prefix and,
-through the carried prior, into the calls that saw the cue. The keypoints are one input of the expert's state
-token; s_p reaches it by the prior slots' keys and values and by the scene-to-state route, where the lit
-checkpoint also reads its lamp at the decision (benchmarks/results/memory/README.md, variant 24).
 """
 
 from __future__ import annotations
@@ -46,46 +40,36 @@ def default_targets_path(root: str | Path) -> Path:
 class CueRecallTargets:
     """Lit keypoint features of every frame of a dataset, looked up by global frame index."""
 
-    def __init__(self, index: Tensor, keypoints: Tensor, metadata: dict[str, str], scene: Tensor | None = None):
+    def __init__(self, index: Tensor, keypoints: Tensor, metadata: dict[str, str]):
         self.index = index.long()
         self.keypoints = keypoints.float()  # (N, V, K, F)
-        self.scene = scene.float() if scene is not None else None  # (N, N_prior, D) lit s_p
         self.metadata = dict(metadata)
         self._row_of = row_of_index(self.index)
 
     def save(self, path: str | Path) -> Path:
-        tensors = {"index": self.index, "keypoints": self.keypoints}
-        if self.scene is not None:
-            tensors["scene"] = self.scene
-        return save_tensors(tensors, path, self.metadata)
+        return save_tensors({"index": self.index, "keypoints": self.keypoints}, path, self.metadata)
 
     @classmethod
     def load(cls, path: str | Path) -> CueRecallTargets:
         with safe_open(str(path), framework="pt") as f:
-            scene = f.get_tensor("scene") if "scene" in f.keys() else None
-            return cls(f.get_tensor("index"), f.get_tensor("keypoints"), f.metadata() or {}, scene)
+            return cls(f.get_tensor("index"), f.get_tensor("keypoints"), f.metadata() or {})
 
     @property
     def camera_keys(self) -> list[str]:
         return json.loads(self.metadata.get("camera_keys", "[]"))
 
-    def check(self, image_keys: list[str], feature_shape: tuple[int, ...] | None,
-              scene_shape: tuple[int, int] | None, path: Path) -> None:
-        """Raise naming what differs between this file and the policy it is to train: `feature_shape` the
-        keypoints' (V, K, F) when they are the target, `scene_shape` the prior slots' (N_prior, D) when s_p is."""
-        held = tuple(self.scene.shape[1:]) if self.scene is not None else None
-        if (self.camera_keys != list(image_keys)
-                or (feature_shape is not None and tuple(self.keypoints.shape[1:]) != tuple(feature_shape))
-                or (scene_shape is not None and held != tuple(scene_shape))):
+    def check(self, image_keys: list[str], feature_shape: tuple[int, ...], path: Path) -> None:
+        """Raise naming what differs between this file and the policy it is to train."""
+        if self.camera_keys != list(image_keys) or tuple(self.keypoints.shape[1:]) != tuple(feature_shape):
             raise EvoSceneConfigError(
                 f"The cue recall targets at {path} hold cameras {self.camera_keys} with keypoints "
-                f"{tuple(self.keypoints.shape[1:])} and scene {held}; the policy reads {list(image_keys)} with "
-                f"{tuple(feature_shape)} (views, keypoints per view, features) and scene {scene_shape}. Write them "
-                "again with a checkpoint of this policy's shape: python -m lerobot_evoscene.data.cue_recall_targets."
+                f"{tuple(self.keypoints.shape[1:])}; the policy reads {list(image_keys)} with {tuple(feature_shape)} "
+                "(views, keypoints per view, features). Write them again with a checkpoint of this policy's shape: "
+                "python -m lerobot_evoscene.data.cue_recall_targets."
             )
 
-    def lookup(self, index: Tensor, what: str = "keypoints") -> Tensor:
-        """(B,) global frame indices -> (B, V·K·F) lit keypoint features, or (B, N_prior, D) lit s_p."""
+    def lookup(self, index: Tensor) -> Tensor:
+        """(B,) global frame indices -> (B, V·K·F) lit keypoint features."""
         flat = index.reshape(-1).long().cpu()
         inside = (flat >= 0) & (flat < len(self._row_of))
         rows = torch.where(inside, self._row_of[flat.clamp(0, max(len(self._row_of) - 1, 0))], -1)
@@ -96,13 +80,10 @@ class CueRecallTargets:
                 "was written for another dataset. Write it for this one: python -m "
                 "lerobot_evoscene.data.cue_recall_targets."
             )
-        if what == "scene":
-            return self.scene[rows].to(index.device)
         return self.keypoints[rows].flatten(1).to(index.device)
 
 
-def load_for_training(config, dataset_meta, image_keys: list[str], keypoints,
-                      scene_shape: tuple[int, int]) -> CueRecallTargets | None:
+def load_for_training(config, dataset_meta, image_keys: list[str], keypoints) -> CueRecallTargets | None:
     """The targets `cue_recall_weight` > 0 trains against, checked against the policy's cameras and keypoints
     (model/visual_keypoints.py): `cue_recall_targets`, or the default file under the training dataset's root.
     None without a weight or without a dataset (lerobot-eval reloads the policy with none)."""
@@ -117,18 +98,13 @@ def load_for_training(config, dataset_meta, image_keys: list[str], keypoints,
             "LIT --root DATA, or set cue_recall_weight=0."
         )
     targets = CueRecallTargets.load(path)
-    scene = config.cue_recall_target == "scene"
-    targets.check(image_keys, None if scene else (len(image_keys), keypoints.num_keypoints, keypoints.stem.features),
-                  scene_shape if scene else None, path)
+    targets.check(image_keys, (len(image_keys), keypoints.num_keypoints, keypoints.stem.features), path)
     return targets
 
 
-def cue_recall_loss(model, prefix, targets: CueRecallTargets, index: Tensor, what: str = "keypoints") -> Tensor:
-    """(B,) mean squared gap to the lit recording: of the keypoint features the expert reads (the call's own,
-    without gradient, plus the scene-to-keypoints route of s_p), or of the corrected scene s_p itself."""
-    target = targets.lookup(index, what)
-    if what == "scene":
-        return ((prefix.s_p.float() - target.to(prefix.s_p.device)) ** 2).mean(dim=(1, 2))
+def cue_recall_loss(model, prefix, target: Tensor) -> Tensor:
+    """(B,) mean squared gap between the keypoint features the expert reads (the call's own, without gradient,
+    plus the scene-to-keypoints route of s_p) and the lit recording's."""
     kp = prefix.keypoints.float().flatten(1).detach()
     restored = kp + model.scene_to_keypoints(prefix.s_p)
     return ((restored - target.to(restored)) ** 2).mean(dim=1)
