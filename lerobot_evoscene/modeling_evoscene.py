@@ -448,7 +448,6 @@ class EvoScenePolicy(PreTrainedPolicy):
                     "features, but the policy was built without its metadata; lerobot-train passes it "
                     "(make_policy(cfg, ds_meta=...)). To train without, set cue_recall_weight=0."
                 )
-
             recall = cue_recall_loss(self.model, prefix, self._cue_recall.lookup(batch["index"]))
             per_sample = per_sample + cfg.cue_recall_weight * recall
             logs["cue_recall"] = recall.mean().item()
