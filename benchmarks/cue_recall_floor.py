@@ -37,7 +37,7 @@ def measure(checkpoint: str, lit_root: str, root: str, episodes: int, repo_id: s
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
 
-    from lerobot_evoscene.data.cue_recall_targets import _columns, check_same_episodes
+    from lerobot_evoscene.data.cue_recall_targets import check_same_episodes, recording_columns
     from lerobot_evoscene.data.episode_events import read_episode_record
     from lerobot_evoscene.data.video import video_backend
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
@@ -45,7 +45,7 @@ def measure(checkpoint: str, lit_root: str, root: str, episodes: int, repo_id: s
     chosen = list(range(episodes))
     dark = LeRobotDataset(repo_id, root=root, video_backend=video_backend(), episodes=chosen)
     lit = LeRobotDataset(repo_id, root=lit_root, video_backend=video_backend(), episodes=chosen)
-    check_same_episodes(_columns(dark), _columns(lit), root, lit_root)
+    check_same_episodes(recording_columns(dark), recording_columns(lit), root, lit_root)
     policy = EvoScenePolicy.from_pretrained(checkpoint).eval()
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=checkpoint)
 

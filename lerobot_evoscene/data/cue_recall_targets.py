@@ -7,7 +7,8 @@ training on the dark recording of the same episodes.
 
 Writes ``<DATA>/teachers/cue_recall.safetensors``. The two recordings must be the same episodes frame for frame:
 the suite's experts act on the hidden fact, never on what the cameras show, so keeping the cue in view changes
-the frames and nothing else; the robot states are compared and a mismatch is refused. CKPT's keypoint stem
+the frames and nothing else; the frame indices, robot states and each episode's recorded facts are compared
+and a mismatch is refused. CKPT's keypoint stem
 (a checkpoint trained with the cue in view reads it from there) gives the targets; it is not trained further.
 """
 
@@ -31,7 +32,7 @@ from lerobot_evoscene.supervision.cue_recall import CueRecallTargets, default_ta
 logger = logging.getLogger(__name__)
 
 
-def _columns(dataset) -> dict[str, np.ndarray]:
+def recording_columns(dataset) -> dict[str, np.ndarray]:
     table = dataset.hf_dataset.with_format("numpy", columns=["index", "episode_index", OBS_STATE])
     return {c: np.asarray(table[c]) for c in ("index", "episode_index", OBS_STATE)}
 
@@ -76,7 +77,7 @@ def write_cue_recall_targets(checkpoint: str | Path, lit_root: str | Path, root:
 
     dark = LeRobotDataset(repo_id, root=root, video_backend=video_backend())
     lit = LeRobotDataset(repo_id, root=lit_root, video_backend=video_backend())
-    check_same_episodes(_columns(dark), _columns(lit), root, lit_root)
+    check_same_episodes(recording_columns(dark), recording_columns(lit), root, lit_root)
     policy = EvoScenePolicy.from_pretrained(str(checkpoint)).eval()
     stem = policy.model.keypoints
     if stem is None:

@@ -23,12 +23,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import torch
 from safetensors import safe_open
 from torch import Tensor
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
-from lerobot_evoscene.teachers.cache import row_of_index, save_tensors
+from lerobot_evoscene.teachers.cache import row_of_index, rows_at, save_tensors
 
 DEFAULT_FILE = Path("teachers") / "cue_recall.safetensors"  # under the dataset root it is a target for
 
@@ -70,11 +69,9 @@ class CueRecallTargets:
 
     def lookup(self, index: Tensor) -> Tensor:
         """(B,) global frame indices -> (B, V·K·F) lit keypoint features."""
-        flat = index.reshape(-1).long().cpu()
-        inside = (flat >= 0) & (flat < len(self._row_of))
-        rows = torch.where(inside, self._row_of[flat.clamp(0, max(len(self._row_of) - 1, 0))], -1)
+        rows = rows_at(self._row_of, index)
         if bool((rows < 0).any()):
-            missing = flat[rows < 0][:5].tolist()
+            missing = index.reshape(-1).long().cpu()[rows < 0][:5].tolist()
             raise EvoSceneConfigError(
                 f"Frames {missing} have no cue recall target ({len(self.index)} frames in the file); the file "
                 "was written for another dataset. Write it for this one: python -m "

@@ -55,6 +55,15 @@ def row_of_index(index: torch.Tensor) -> torch.Tensor:
     return rows
 
 
+def rows_at(row_of: torch.Tensor, frame_index: torch.Tensor) -> torch.Tensor:
+    """Rows of `frame_index` (global frame indices) in a file mapped by `row_of_index`; -1 where it has none."""
+    idx = frame_index.reshape(-1).long().cpu()
+    inside = (idx >= 0) & (idx < len(row_of))
+    rows = torch.full_like(idx, -1)
+    rows[inside] = row_of[idx[inside]]
+    return rows
+
+
 def save_tensors(tensors: dict[str, torch.Tensor], path: str | Path, metadata: dict[str, str]) -> Path:
     """A safetensors file written whole or not at all: a crashed precompute never leaves half a file behind."""
     path = Path(path)
@@ -80,7 +89,6 @@ class TeacherCache:
     def save(self, path: str | Path) -> Path:
         return save_tensors({"index": self.index, "last_index": self.last_index, "depth": self.depth,
                              "scene": self.scene}, path, self.metadata)
-        return path
 
     @classmethod
     def load(cls, path: str | Path) -> "TeacherCache":
@@ -108,12 +116,9 @@ class TeacherCache:
 
     # --- lookup ------------------------------------------------------------------------------------
     def rows(self, frame_index: torch.Tensor) -> torch.Tensor:
-        idx = frame_index.long().cpu()
-        inside = (idx >= 0) & (idx < len(self._row_of))
-        rows = torch.full_like(idx, -1)
-        rows[inside] = self._row_of[idx[inside]]
+        rows = rows_at(self._row_of, frame_index)
         if (rows < 0).any():
-            bad = idx[rows < 0][:5].tolist()
+            bad = frame_index.reshape(-1).long().cpu()[rows < 0][:5].tolist()
             raise TeacherError(f"Frames {bad} have no precomputed teacher features; recompute them for this "
                                "dataset with lerobot_evoscene.data.precompute_teachers.")
         return rows
