@@ -203,6 +203,12 @@ class EvoSceneConfig(PreTrainedConfig):
     # the prefix alone (benchmarks/results/memory/README.md, variant 14). Training's flow-matching noise and
     # the actions' noise are not scaled.
     scene_noise_scale: float = 1.0
+    # Scale of the noise the action chunk is integrated from at inference (a sampling temperature). 1.0 is
+    # the paper's draw. Where the learned chunk distribution has two modes (remember_side's two pads), the
+    # draw picks one at random in proportion to their mass; 0 integrates from the noise's mean, which the
+    # flow carries into the heavier mode, so a policy that leans 70/30 toward the right pad goes there every
+    # time (benchmarks/results/memory/README.md, variant 27). Training's noise is not scaled.
+    action_noise_scale: float = 1.0
     time_sampling: str = "uniform"  # the paper samples τ ~ U[0,1]; "beta" is the pi0.5 recipe
     min_period: float = 4e-3
     max_period: float = 4.0
@@ -409,6 +415,9 @@ class EvoSceneConfig(PreTrainedConfig):
                 "`vlm_hidden_size` must be divisible by `vlm_num_heads`, and `vlm_num_heads` by "
                 f"`vlm_num_kv_heads` (got {self.vlm_hidden_size}, {self.vlm_num_heads}, {self.vlm_num_kv_heads})."
             )
+        if self.action_noise_scale < 0:
+            raise EvoSceneConfigError(f"`action_noise_scale` must be >= 0 (1.0: the paper's draw; 0: the noise's "
+                                      f"mean), got {self.action_noise_scale}.")
         if self.scene_noise_scale < 0:
             raise EvoSceneConfigError(f"`scene_noise_scale` must be >= 0 (1.0: the paper's draw; 0: the noise's "
                                       f"mean), got {self.scene_noise_scale}.")

@@ -170,7 +170,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         cfg = self.config
         a = torch.randn(b, cfg.chunk_size, self.action_dim, device=device)
         z = torch.randn(b, self.model.num_scene_frames, cfg.n_prior_slots, self.model.hidden_size, device=device)
-        return a, z * cfg.scene_noise_scale
+        return a * cfg.action_noise_scale, z * cfg.scene_noise_scale
 
     def reseed_training_noise(self, seed: int) -> None:
         """Restart the stream of training τ and noises (tests, reproducible experiments)."""

@@ -230,3 +230,19 @@ def test_scene_noise_scale_zero_makes_the_written_back_prior_a_function_of_the_o
         assert not torch.allclose(actions[0], actions[1])
     with pytest.raises(ValueError, match="scene_noise_scale"):
         tiny_config(scene_noise_scale=-1.0)
+
+
+@torch.no_grad()
+def test_action_noise_scale_zero_makes_the_chunk_a_function_of_the_observation():
+    """With action_noise_scale=0 two noise draws give the same chunk (integrated from the noise's mean); the
+    default keeps the paper's draw (chunks differ between draws)."""
+    for scale, same_chunk in ((0.0, True), (1.0, False)):
+        p = build(n_action_steps=5, action_noise_scale=scale, scene_noise_scale=0.0)
+        actions = []
+        for seed in (1, 2):
+            p.reset()
+            torch.manual_seed(seed)
+            actions.append(p.predict_action_chunk(obs(p, 1)))
+        assert torch.equal(actions[0], actions[1]) is same_chunk
+    with pytest.raises(ValueError, match="action_noise_scale"):
+        tiny_config(action_noise_scale=-0.5)
