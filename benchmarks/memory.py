@@ -118,7 +118,8 @@ def checkpoint_of(out: Path, task: str, mode_name: str, seed: int) -> Path:
 
 
 def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: Path | None, msaa: int,
-             privileged: bool = False, init_from: str | None = None, donor_view: str | None = None) -> dict:
+             privileged: bool = False, init_from: str | None = None, donor_view: str | None = None,
+             eval_args: tuple[str, ...] = ()) -> dict:
     from lerobot_evoscene.envs.tasks import make_task
 
     mode = MODES[mode_name]
@@ -153,7 +154,7 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
                                      folder / "train")
     ckpt = checkpoint_of(s.out, task, cell_name, seed)
     cell = evidence.Cell(task, True)
-    always = (f"--env.msaa_samples={msaa}",)
+    always = (f"--env.msaa_samples={msaa}", *eval_args)
     todo = {}
     for name, (dropout, extra) in wanted.items():
         if (folder / f"eval_{name}" / "eval_info.json").is_file():
@@ -172,7 +173,8 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
               "init_from": init_from, "train_args": list(train_args),
               "seed": seed, "steps": s.steps, "batch_size": s.batch_size, "data": str(data),
               "eval_seed": s.eval_seed, "msaa_samples": msaa, "privileged_teacher": privileged, "chance": make_task(task).chance, "train": train_info,
-              "donor_view": donor_view, "evals": {k: {**v, "args": list(wanted[k][1])} for k, v in evals.items()}}
+              "donor_view": donor_view, "eval_args": list(eval_args),
+              "evals": {k: {**v, "args": list(wanted[k][1])} for k, v in evals.items()}}
     write_json(result_file, result)
     print("  " + "  ".join(f"{k} {v['pc_success']:.0f}%" for k, v in evals.items())
           + f"  ({evals['recurrent']['n']} episodes; training {train_info['train_wall_s'] / 60:.1f} min)", flush=True)
@@ -269,6 +271,9 @@ def main(argv: list[str] | None = None) -> None:
                         "curriculum, e.g. cue_visible); the cells are named <mode>_from_<init>")
     p.add_argument("--donor-view", default=None, help="also run the donor test with this camera's frame replaced "
                    "by another episode's, and blanked (own and donor prior each)")
+    p.add_argument("--eval-arg", action="append", default=[],
+                   help="extra lerobot-eval argument for every evaluation (e.g. --policy.action_noise_scale=0); "
+                        "a cell already evaluated keeps its evaluations, so give another --out")
     evidence.add_budget_args(p, steps=1500)
     a = p.parse_args(argv)
     out = a.out.resolve()
@@ -281,7 +286,7 @@ def main(argv: list[str] | None = None) -> None:
     for seed in (int(x) for x in a.seeds.split(",")):
         for mode in modes:
             run_cell(s, a.task, mode, seed, a.data.resolve() if a.data else None, a.msaa_samples,
-                     a.privileged_teacher, a.init_from, a.donor_view)
+                     a.privileged_teacher, a.init_from, a.donor_view, tuple(a.eval_arg))
     report(out)
 
 
