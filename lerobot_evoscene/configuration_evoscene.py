@@ -204,10 +204,10 @@ class EvoSceneConfig(PreTrainedConfig):
     # the actions' noise are not scaled.
     scene_noise_scale: float = 1.0
     # Scale of the noise the action chunk is integrated from at inference (a sampling temperature). 1.0 is
-    # the paper's draw. Where the learned chunk distribution has two modes (remember_side's two pads), the
-    # draw picks one at random in proportion to their mass; 0 integrates from the noise's mean, which the
-    # flow carries into the heavier mode, so a policy that leans 70/30 toward the right pad goes there every
-    # time (benchmarks/results/memory/README.md, variant 27). Training's noise is not scaled.
+    # the paper's draw. Where the learned chunk distribution has two modes (remember_side's two pads), a draw
+    # picks either, so a policy that favours the cued pad still goes to the other in some episodes; 0
+    # integrates from the noise's mean, one chunk per observation (benchmarks/results/memory/README.md,
+    # variant 27). Training's noise is not scaled.
     action_noise_scale: float = 1.0
     time_sampling: str = "uniform"  # the paper samples τ ~ U[0,1]; "beta" is the pi0.5 recipe
     min_period: float = 4e-3
