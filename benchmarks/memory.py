@@ -223,7 +223,10 @@ def report(out: Path) -> dict:
 
     def vs(r, key):
         d = r.get(key)
-        return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, p={d['sign_test_p']:.3f})" if d else "-"
+        if not d:
+            return "-"
+        p = d["sign_test_p"]
+        return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, " + ("p<0.001)" if p < 0.0005 else f"p={p:.3f})")
 
     print("| task | training prior | seed | steps | recurrent | cold prior | views dropped after cue | all views "
           "dropped | donor prior | recurrent - cold (won/lost, p) | recurrent - donor | chance | training | step |")

@@ -88,6 +88,13 @@ def test_report_pairs_recurrent_with_cold_prior_on_the_same_episodes(tmp_path):
     assert lo < 75.0 < hi and r["total_train_min"] == 2.0
 
 
+def test_report_names_a_sign_test_below_its_printed_precision(tmp_path, capsys):
+    _cell(tmp_path, "bptt", [True] * 20, [False] * 20)
+    r = memory.report(tmp_path)
+    assert r["cells"][0]["recurrent_vs_cold_prior"]["sign_test_p"] < 1e-5
+    assert "+100 pts (20/0, p<0.001)" in capsys.readouterr().out
+
+
 @pytest.mark.slow
 def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
     out = tmp_path / "memory"
