@@ -233,6 +233,13 @@ def train_once(s: Settings, row: Row, data: Path, name: str, seed: int, train_di
     return info
 
 
+def trained_budget(info: dict, s: Settings) -> tuple[int, int]:
+    """The steps and batch size a cell's checkpoint was trained with, read from its training command: a cell
+    evaluated again from a kept training folder may run under other flags. The runner's flags otherwise."""
+    flags = dict(a.split("=", 1) for a in info.get("command", "").split() if a.startswith("--") and "=" in a)
+    return int(flags.get("--steps", s.steps)), int(flags.get("--batch_size", s.batch_size))
+
+
 def read_successes(eval_dir: Path) -> dict:
     """One lerobot-eval run's per-episode successes (in episode order, so two runs pair up), n and rate."""
     info = json.loads((eval_dir / "eval_info.json").read_text())
@@ -272,8 +279,9 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
     known = {k: c for conds in eval_sets(s.donor_view).values() for k, c in conds.items()}
     evals = {k: read_successes(folder / f"eval_{k}") for k in known
              if (folder / f"eval_{k}" / "eval_info.json").is_file()}
+    steps, batch_size = trained_budget(train, s)
     result = {"task": name, "suite_task": cell.task, "randomized": cell.randomized, "row": row_name,
-              "row_note": row.note, "seed": seed, "steps": s.steps, "batch_size": s.batch_size,
+              "row_note": row.note, "seed": seed, "steps": steps, "batch_size": batch_size,
               "episodes_recorded": s.episodes, "eval_seed": s.eval_seed, "chance": make_task(cell.task).chance,
               "trained_by": trained_by, "eval_args": list(row.eval_args), "donor_view": s.donor_view,
               "conditions": {k: asdict(known[k]) for k in evals}, "train": train, "eval": evals}

@@ -168,10 +168,11 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
     if todo:
         run_side_by_side(todo, env=SCRIPT_ENV)
     evals = {name: evidence.read_successes(folder / f"eval_{name}") for name in wanted}
+    steps, batch_size = evidence.trained_budget(train_info, s)
     result = {"task": task, "mode": cell_name, "mode_note": mode.note + (f"; starts from the {init_from} "
                                                                          "checkpoint" if init_from else ""),
               "init_from": init_from, "train_args": list(train_args),
-              "seed": seed, "steps": s.steps, "batch_size": s.batch_size, "data": str(data),
+              "seed": seed, "steps": steps, "batch_size": batch_size, "data": str(data),
               "eval_seed": s.eval_seed, "msaa_samples": msaa, "privileged_teacher": privileged, "chance": make_task(task).chance, "train": train_info,
               "donor_view": donor_view, "eval_args": list(eval_args),
               "evals": {k: {**v, "args": list(wanted[k][1])} for k, v in evals.items()}}

@@ -154,3 +154,12 @@ def test_one_tiny_cell_end_to_end_through_lerobot_train_and_eval(tmp_path):
     assert set(act["eval"]) == {"trained", "blind", *evidence.CAMERA_DROPOUT}
     after_first = (out / "reach_rand" / "act" / "seed0" / "eval_blind_after_first.log").read_text().splitlines()[0]
     assert f"--env.events=drop_views@{evidence.EXECUTED + 1}" in after_first
+
+
+def test_a_cell_records_the_budget_its_checkpoint_was_trained_with():
+    """A cell evaluated again from a kept training folder reports the steps and batch size of its training
+    command, not the flags of the run that evaluated it; without a command, the flags."""
+    s = evidence.Settings(Path("x"), steps=1500, batch_size=8)
+    info = {"command": "lerobot-train --steps=400 --batch_size=4 --policy.scene_noise_scale=0.0 --seed=0"}
+    assert evidence.trained_budget(info, s) == (400, 4)
+    assert evidence.trained_budget({}, s) == (1500, 8)
