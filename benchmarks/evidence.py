@@ -360,7 +360,7 @@ def report(out: Path, baseline: str = "baseline") -> dict:
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         vs = r.get("vs_baseline")
-        vs_s = f"{vs['diff_pc']:+.0f} pts ({vs['won']}/{vs['lost']}, p={vs['sign_test_p']:.2f})" if vs else "-"
+        vs_s = paired_text(vs) if vs else "-"
         step = f"{r['updt_s']:.2f} s" if r["updt_s"] else "-"
         print(f"| {r['task']} | {r['row']} | {r['seed']} | {r['success_pc']:.0f}% ({r['wilson_95_pc'][0]:.0f}-"
               f"{r['wilson_95_pc'][1]:.0f}) | {r['blind_pc']:.0f}% | {r['chance_pc']:.0f}% | {vs_s} | "
@@ -385,9 +385,12 @@ def rate_text(r: dict) -> str:
     return f"{r['pc']:.0f}% ({r['wilson_95_pc'][0]:.0f}-{r['wilson_95_pc'][1]:.0f})"
 
 
-def paired_text(d: dict) -> str:
-    """A paired_difference as the tables print it: '+8 pts (7/3, p=0.34)'."""
-    return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, p={d['sign_test_p']:.2f})"
+def paired_text(d: dict, digits: int = 2) -> str:
+    """A paired_difference as the tables print it: '+8 pts (7/3, p=0.34)'; a p below the printed precision as
+    'p<0.01' rather than 'p=0.00'."""
+    p, floor = d["sign_test_p"], 10.0 ** -digits
+    p_text = f"p<{floor:.{digits}f}" if p < floor / 2 else f"p={p:.{digits}f}"
+    return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, {p_text})"
 
 
 def _print_dropout_and_donor(rows: list[dict]) -> None:

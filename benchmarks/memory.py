@@ -224,10 +224,7 @@ def report(out: Path) -> dict:
 
     def vs(r, key):
         d = r.get(key)
-        if not d:
-            return "-"
-        p = d["sign_test_p"]
-        return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, " + ("p<0.001)" if p < 0.0005 else f"p={p:.3f})")
+        return evidence.paired_text(d, digits=3) if d else "-"
 
     print("| task | training prior | seed | steps | recurrent | cold prior | views dropped after cue | all views "
           "dropped | donor prior | recurrent - cold (won/lost, p) | recurrent - donor | chance | training | step |")

@@ -163,3 +163,10 @@ def test_a_cell_records_the_budget_its_checkpoint_was_trained_with():
     info = {"command": "lerobot-train --steps=400 --batch_size=4 --policy.scene_noise_scale=0.0 --seed=0"}
     assert evidence.trained_budget(info, s) == (400, 4)
     assert evidence.trained_budget({}, s) == (1500, 8)
+
+
+def test_a_paired_difference_prints_a_p_below_its_precision_as_a_bound():
+    d = {"diff_pc": 40.0, "won": 20, "lost": 0, "sign_test_p": 0.000002}
+    assert evidence.paired_text(d) == "+40 pts (20/0, p<0.01)"
+    assert evidence.paired_text(d, digits=3) == "+40 pts (20/0, p<0.001)"
+    assert evidence.paired_text({**d, "sign_test_p": 0.3438}) == "+40 pts (20/0, p=0.34)"
