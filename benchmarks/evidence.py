@@ -453,7 +453,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     tasks, rows = parse_list(a.tasks, TASKS, "tasks"), parse_list(a.rows, ROWS, "rows")
     seeds = [int(x) for x in a.seeds.split(",")]
-    from lerobot_evoscene.data.keys import VIEWS
+    from lerobot_evoscene.keys import VIEWS
 
     if a.donor_view not in VIEWS:
         raise SystemExit(f"--donor-view={a.donor_view!r} is no camera of the suite; choose from {list(VIEWS)}")

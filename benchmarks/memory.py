@@ -63,16 +63,10 @@ MODES: dict[str, Mode] = {
     "cold": Mode(("--policy.train_prior_mode=cold",), note="the paper's default: learned first-chunk prior"),
     "warm": Mode(("--policy.train_prior_mode=warm",), note="the deployed path on frame t-P, no gradient"),
     "stored": Mode(("--policy.train_prior_mode=stored",), note="the previous pass's hand-on, no gradient"),
-    "bptt": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_chunks=3", "--policy.bptt_write_back=one_step"),
+    "bptt": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_chunks=3"),
                  note="3 calls unrolled, gradient through a one-step write-back"),
-    "bptt_span": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_write_back=one_step"), spans_task=True,
+    "bptt_span": Mode(("--policy.train_prior_mode=bptt",), spans_task=True,
                       note="the task's cue-to-decision span of calls unrolled (decision_span), one-step write-back"),
-    "chain_span": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_write_back=deployed"), spans_task=True,
-                       note="the task's cue-to-decision span of calls, each trained from the prior the deployed "
-                            "chain hands it (no gradient through the chain)"),
-    "bptt_euler": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_chunks=3",
-                        "--policy.bptt_write_back=euler"),
-                       note="3 calls unrolled, gradient through all Euler steps of the write-back"),
     "cue_visible": Mode(("--policy.train_prior_mode=cold",), cue_visible=True,
                         note="learned ceiling: the cue never goes out, in the data and in every evaluation"),
 }

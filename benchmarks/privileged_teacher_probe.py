@@ -31,7 +31,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 def scene_targets(teacher, env, privileged: bool) -> torch.Tensor:
     """(V, T, C): the sim-geometry teacher's 3D targets of the env's current frame, as training computes them
     from a recording (the recorder's teacher columns, then the teacher itself)."""
-    from lerobot_evoscene.data.keys import VIEWS
+    from lerobot_evoscene.keys import VIEWS
     from lerobot_evoscene.data.record_suite import teacher_frame
 
     columns = {k: torch.from_numpy(v)[None] for k, v in teacher_frame(env.teacher_frame(privileged=privileged)).items()}

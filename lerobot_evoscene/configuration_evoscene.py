@@ -5,22 +5,25 @@ Defaults are the tiny CPU preset; `policy_configs/evoscene_paper.json` holds the
 
 from __future__ import annotations
 
+import json
+import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
-from lerobot_evoscene.model.prior_carry import PRIOR_CARRIES
-from lerobot_evoscene.prior_donor import PRIOR_SOURCES
+logger = logging.getLogger(__name__)
 
 BACKBONE_FAMILIES = ("qwen2_5_vl",)
 PRIOR_MODES = ("recurrent", "cold")
+PRIOR_CARRIES = ("replace", "gated")  # see lerobot_evoscene/model/prior_carry.py
+PRIOR_SOURCES = ("own", "donor")  # see lerobot_evoscene/prior_donor.py
 TRAIN_PRIOR_MODES = ("cold", "warm", "stored", "bptt")
-BPTT_WRITE_BACKS = ("one_step", "euler", "deployed")
 TIME_SAMPLINGS = ("uniform", "beta")
 DTYPES = ("float32", "bfloat16")
 KEYPOINT_ROUTES = ("prefix", "state", "both")
@@ -30,6 +33,34 @@ KEY_FRAME_SAMPLINGS = ("fixed", "sampled")  # see lerobot_evoscene/model/key_fra
 
 class EvoSceneConfigError(ValueError):
     """A config field holds a value EvoScene cannot run with; the message names the field and the fix."""
+
+
+# Switches that only failed variants used, removed from the config. A checkpoint or preset written before has
+# them in its config.json: at the old default the key is dropped with one log line; any other value is refused,
+# naming the commit that last had the switch (`git checkout` it to rerun that variant; docs/notebook/ has the
+# numbers). Each maps to (old default, last commit).
+REMOVED_FIELDS: dict[str, tuple[object, str]] = {
+    "carry_lr_scale": (1.0, "7c87dfe"),
+    "bptt_decision_weight": (1.0, "7c87dfe"),
+    "write_back_steps": (None, "7c87dfe"),
+    "bptt_write_back": ("one_step", "7c87dfe"),  # "euler" and "deployed" removed; "one_step" is the only write-back
+    "prior_carry_init_keep": (0.5, "7c87dfe"),  # the gated carry's initial keep, now PRIOR_CARRY_INIT_KEEP
+}
+
+
+def check_removed_switch(name: str, value) -> None:
+    """A removed switch read from a file: at its old default (or null) it is dropped with a log line; any other
+    value is refused, naming the commit that last had it."""
+    default, commit = REMOVED_FIELDS[name]
+    if value is None:
+        return
+    if value != default:
+        raise EvoSceneConfigError(
+            f"`{name}`={value!r} (default {default!r}, last in commit {commit}) is a removed switch of a variant "
+            "that did not pay (docs/notebook/). This version cannot reproduce it: run that commit "
+            f"(git checkout {commit}), or delete the key from the config.json to load the rest."
+        )
+    logger.info("config: dropped the removed switch `%s` (at its old default %r)", name, value)
 
 
 def default_key_frame_offsets(n_action_steps: int, num_key_frames: int) -> list[int]:
@@ -81,7 +112,6 @@ class EvoSceneConfig(PreTrainedConfig):
     # How the written-back scene becomes the next prior (lerobot_evoscene/model/prior_carry.py): "replace" the
     # paper's ẑ^(k_K); "gated" (beyond the paper) a learned update gate between the old prior and ẑ^(k_K).
     prior_carry: str = "replace"
-    prior_carry_init_keep: float = 0.5  # the gated carry's g before training, in (0, 1)
     # Beyond the paper (lerobot_evoscene/model/scene_to_state.py): the corrected scene s_p also enters the
     # expert's state token through a zero-initialised projection, a direct route to what the prior carries.
     scene_to_state: bool = False
@@ -91,27 +121,15 @@ class EvoSceneConfig(PreTrainedConfig):
     # Beyond the paper, privileged (lerobot_evoscene/supervision/cue_recall.py): weight of a loss that trains the
     # scene-to-keypoints route to write back the keypoint features a counterfactual recording with the cue kept in
     # view shows at the same frame. 0: off. `cue_recall_targets`: that file; empty, the training dataset's
-    # <root>/teachers/cue_recall.safetensors (lerobot_evoscene.data.cue_recall_targets writes it).
+    # <root>/teachers/cue_recall.safetensors (lerobot_evoscene.supervision.cue_recall_targets writes it).
     cue_recall_weight: float = 0.0
     cue_recall_targets: str = ""
-    # Learning-rate multiplier for the modules above (the gate, the routes): they start at a fixed, near-inert
-    # initialisation and are usually learnt in a short fine-tune from a checkpoint without them.
-    carry_lr_scale: float = 1.0
     # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
     # on in the previous pass over the data (lerobot_evoscene/scene_prior_store.py); "bptt" unrolls
     # `bptt_chunks` consecutive control calls with the gradient through each written-back prior
     # (lerobot_evoscene/truncated_bptt.py).
     train_prior_mode: str = "cold"
     bptt_chunks: int = 3
-    # How the unrolled write-back ẑ^(k_K) is computed with its gradient: "one_step" one Euler step from noise,
-    # "euler" all num_inference_steps steps (the deployed integration). "deployed": the deployed integration
-    # without a gradient, so each call trains from the prior the deployed chain hands it (a burn-in over the
-    # unroll; no backward through the chain).
-    bptt_write_back: str = "one_step"
-    # Weight of an unroll's decision call (a memory task's first call at or after its recorded decision step,
-    # lerobot_evoscene/data/decision_calls.py) against its other calls, whose hold-still losses outnumber it.
-    # 1.0: every call alike. Needs train_prior_mode="bptt" and a recording with decision steps.
-    bptt_decision_weight: float = 1.0
     # Early re-planning (lerobot_evoscene/replanning.py, beyond the paper): > 0 re-observes at the key frames inside
     # the executed horizon and drops the queue when the prior mismatch exceeds this value. 0: off.
     replan_mismatch: float = 0.0
@@ -191,11 +209,6 @@ class EvoSceneConfig(PreTrainedConfig):
 
     # --- flow matching ------------------------------------------------------------------------------
     num_inference_steps: int = 10  # Euler steps
-    # Euler steps of the scene written back as the next prior at inference. None: the joint action-scene
-    # integration's ẑ^(k_K) (num_inference_steps, the paper). k: a scene-only integration of k steps over the
-    # chunk's kept prefix; 1 is ẑ = ε - v_z(ε, τ=1), the write-back bptt_write_back="one_step" trains, so the
-    # deployed chain is the chain the unroll shaped (the actions still take num_inference_steps).
-    write_back_steps: int | None = None
     # Scale of the noise the scene tokens are integrated from wherever a scene is written back as a prior: at
     # inference, in the warm training prior (the deployed path) and in BPTT's write-back. 1.0 is the paper's
     # draw. The scene target z_0 = LN(ŝ) is one value per observation, not a distribution, so a draw only
@@ -245,6 +258,15 @@ class EvoSceneConfig(PreTrainedConfig):
     optimizer_weight_decay: float = 1e-2
     optimizer_grad_clip_norm: float = 1.0
 
+    # --- removed switches: load-only, never on the command line or in a saved config.json -------------
+    # A config.json written before their removal has them; draccus refuses unknown keys, so they stay declared,
+    # init=False, and __setattr__ checks what a file sets (check_removed_switch) instead of keeping it.
+    carry_lr_scale: Any = field(default=None, init=False, repr=False)
+    bptt_decision_weight: Any = field(default=None, init=False, repr=False)
+    write_back_steps: Any = field(default=None, init=False, repr=False)
+    bptt_write_back: Any = field(default=None, init=False, repr=False)
+    prior_carry_init_keep: Any = field(default=None, init=False, repr=False)
+
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             "VISUAL": NormalizationMode.IDENTITY,
@@ -253,49 +275,34 @@ class EvoSceneConfig(PreTrainedConfig):
         }
     )
 
+    def __setattr__(self, name: str, value) -> None:
+        if name in REMOVED_FIELDS:
+            check_removed_switch(name, value)
+            value = None  # nothing of a removed switch is kept
+        super().__setattr__(name, value)
+
+    def _save_pretrained(self, save_directory: Path) -> None:
+        super()._save_pretrained(save_directory)
+        path = Path(save_directory) / "config.json"
+        saved = json.loads(path.read_text())
+        path.write_text(json.dumps({k: v for k, v in saved.items() if k not in REMOVED_FIELDS}, indent=4))
+
     def __post_init__(self):
         super().__post_init__()
-        self._check_choice("backbone", BACKBONE_FAMILIES)
-        self._check_choice("prior_mode", PRIOR_MODES)
-        self._check_choice("train_prior_mode", TRAIN_PRIOR_MODES)
-        self._check_choice("prior_carry", PRIOR_CARRIES)
-        self._check_choice("bptt_write_back", BPTT_WRITE_BACKS)
-        self._check_choice("prior_source", PRIOR_SOURCES)
-        if self.prior_source == "donor" and self.prior_mode != "recurrent":
-            raise EvoSceneConfigError(
-                "`prior_source`=\"donor\" swaps the carried prior between episodes, but `prior_mode`="
-                f"{self.prior_mode!r} carries none; set prior_mode=\"recurrent\" with it."
-            )
-        if self.replan_mismatch < 0:
-            raise EvoSceneConfigError(
-                f"`replan_mismatch` must be >= 0 (0 = off), got {self.replan_mismatch}; the prior mismatch is a mean "
-                "squared distance (0 = the observation agreed with the prediction, about 2 = unrelated scenes)."
-            )
-        if self.write_back_steps is not None and self.write_back_steps < 1:
-            raise EvoSceneConfigError(
-                f"`write_back_steps` must be >= 1 or None (got {self.write_back_steps}): None writes back the joint "
-                "integration's scene (the paper), 1 the one-step estimate bptt_write_back=\"one_step\" trains."
-            )
-        if self.bptt_chunks < 2:
-            raise EvoSceneConfigError(
-                f"`bptt_chunks` must be >= 2 (got {self.bptt_chunks}): an unroll of one control call has no "
-                "written-back prior to differentiate through. Memory tasks need >= 3 (cue, delay, decision)."
-            )
-        if self.bptt_decision_weight <= 0:
-            raise EvoSceneConfigError(
-                f"`bptt_decision_weight` must be > 0 (got {self.bptt_decision_weight}); 1.0 weights the decision "
-                "call like every other call of the unroll."
-            )
-        if self.bptt_decision_weight != 1.0 and self.train_prior_mode != "bptt":
-            raise EvoSceneConfigError(
-                f"`bptt_decision_weight`={self.bptt_decision_weight} weights a call of an unroll, but "
-                f"train_prior_mode={self.train_prior_mode!r} does not unroll; set train_prior_mode=\"bptt\" or "
-                "leave the weight at 1.0."
-            )
-        self._check_choice("time_sampling", TIME_SAMPLINGS)
-        self._check_choice("dtype", DTYPES)
-        self._check_choice("keypoint_route", KEYPOINT_ROUTES)
-        self._check_choice("expert_time_conditioning", EXPERT_TIME_CONDITIONINGS)
+        # One check per group; each names the field and the fix.
+        self._check_backbone()
+        self._check_horizon()
+        self._check_scene_state()
+        self._check_memory()
+        self._check_inference_options()
+        self._check_supervision()
+
+    def _check_backbone(self) -> None:
+        """The VLM, the from-scratch visual path and the expert."""
+        for name, allowed in (("backbone", BACKBONE_FAMILIES), ("dtype", DTYPES), ("keypoint_route", KEYPOINT_ROUTES),
+                              ("expert_time_conditioning", EXPERT_TIME_CONDITIONINGS),
+                              ("time_sampling", TIME_SAMPLINGS)):
+            self._check_choice(name, allowed)
         if self.rope_theta < 0:
             raise EvoSceneConfigError(f"`rope_theta` must be >= 0 (0 = the backbone's own), got {self.rope_theta}.")
         self._check_lingbot_init()
@@ -304,6 +311,14 @@ class EvoSceneConfig(PreTrainedConfig):
                 raise EvoSceneConfigError(f"`{name}` must be >= 0 (0 = off), got {getattr(self, name)}.")
         if self.keypoint_channels <= 0:
             raise EvoSceneConfigError(f"`keypoint_channels` must be positive, got {self.keypoint_channels}.")
+        if self.vlm_hidden_size % self.vlm_num_heads or self.vlm_num_heads % self.vlm_num_kv_heads:
+            raise EvoSceneConfigError(
+                "`vlm_hidden_size` must be divisible by `vlm_num_heads`, and `vlm_num_heads` by "
+                f"`vlm_num_kv_heads` (got {self.vlm_hidden_size}, {self.vlm_num_heads}, {self.vlm_num_kv_heads})."
+            )
+
+    def _check_horizon(self) -> None:
+        """Sizes, the chunk and its key frames."""
         for name in ("chunk_size", "n_action_steps", "num_key_frames", "n_obs_slots", "n_prior_slots",
                      "num_inference_steps", "tokenizer_max_length", "expert_width"):
             if getattr(self, name) <= 0:
@@ -323,6 +338,24 @@ class EvoSceneConfig(PreTrainedConfig):
                 f"`n_action_steps` ({self.n_action_steps}) is larger than `chunk_size` ({self.chunk_size}): a chunk "
                 "cannot execute more actions than it predicts. Lower n_action_steps or raise chunk_size."
             )
+        if not self.key_frame_offsets:
+            self.key_frame_offsets = default_key_frame_offsets(self.n_action_steps, self.num_key_frames)
+        offsets = list(self.key_frame_offsets)
+        if len(offsets) != self.num_key_frames:
+            raise EvoSceneConfigError(
+                f"`key_frame_offsets` has {len(offsets)} entries but `num_key_frames` is {self.num_key_frames}; "
+                "give one offset per key frame or leave key_frame_offsets empty for the default."
+            )
+        if any(b <= a for a, b in zip(offsets, offsets[1:])) or offsets[0] < 1 or offsets[-1] > self.chunk_size:
+            raise EvoSceneConfigError(
+                f"`key_frame_offsets` {offsets} must be strictly increasing within 1..chunk_size "
+                f"({self.chunk_size}); offset k names the scene after k executed actions."
+            )
+        self._check_key_frame_sampling()
+
+    def _check_scene_state(self) -> None:
+        """The scene prefix, the co-denoised scene tokens and the inference prior."""
+        self._check_choice("prior_mode", PRIOR_MODES)
         if not self.scene_prefix:
             wrong = [f"{k}={v!r}" for k, v in (("scene_tokens", self.scene_tokens), ("prior_mode", self.prior_mode),
                                                 ("train_prior_mode", self.train_prior_mode),
@@ -333,6 +366,20 @@ class EvoSceneConfig(PreTrainedConfig):
                     f"`scene_prefix`=false removes the scene slots, but {', '.join(wrong)} needs them; set "
                     "scene_tokens=false, prior_mode=\"cold\", train_prior_mode=\"cold\" and loss_hooks=[] with it."
                 )
+        if not self.scene_tokens and self.prior_mode == "recurrent":
+            raise EvoSceneConfigError(
+                "`scene_tokens`=false leaves nothing to write back as a prior; set prior_mode=\"cold\" with it."
+            )
+
+    def _check_memory(self) -> None:
+        """Carrying the scene in training and the routes beyond the paper (docs/usage.md, memory tasks)."""
+        self._check_choice("train_prior_mode", TRAIN_PRIOR_MODES)
+        self._check_choice("prior_carry", PRIOR_CARRIES)
+        if self.bptt_chunks < 2:
+            raise EvoSceneConfigError(
+                f"`bptt_chunks` must be >= 2 (got {self.bptt_chunks}): an unroll of one control call has no "
+                "written-back prior to differentiate through. Memory tasks need >= 3 (cue, delay, decision)."
+            )
         if not self.scene_tokens and self.train_prior_mode != "cold":
             raise EvoSceneConfigError(
                 f"`train_prior_mode`={self.train_prior_mode!r} carries the co-denoised scene tokens into the next "
@@ -366,54 +413,25 @@ class EvoSceneConfig(PreTrainedConfig):
                 "scene_to_keypoints=false builds none; set scene_to_keypoints=true (with keypoints in the state) "
                 "or cue_recall_weight=0."
             )
-        if not self.carry_lr_scale > 0.0:
-            raise EvoSceneConfigError(
-                f"`carry_lr_scale` multiplies the learning rate of the gated carry and the scene-to-state route; it "
-                f"must be positive, got {self.carry_lr_scale}."
-            )
-        if (self.carry_lr_scale != 1.0 and self.prior_carry == "replace" and not self.scene_to_state
-                and not self.scene_to_keypoints):
-            raise EvoSceneConfigError(
-                f"`carry_lr_scale`={self.carry_lr_scale} scales the gated carry's and the scene-to-state routes' "
-                "learning rate, but none is built (prior_carry=\"replace\", scene_to_state=false, "
-                "scene_to_keypoints=false); set prior_carry=\"gated\" or a route, or leave carry_lr_scale at 1.0."
-            )
-        if not 0.0 < self.prior_carry_init_keep < 1.0:
-            raise EvoSceneConfigError(
-                f"`prior_carry_init_keep` must lie strictly between 0 and 1 (the gate's sigmoid reaches neither), got "
-                f"{self.prior_carry_init_keep}."
-            )
-        undifferentiated = self.train_prior_mode not in ("warm", "bptt") or (
-            self.train_prior_mode == "bptt" and self.bptt_write_back == "deployed")
-        if self.prior_carry == "gated" and undifferentiated:
+        if self.prior_carry == "gated" and self.train_prior_mode not in ("warm", "bptt"):
             raise EvoSceneConfigError(
                 f"`prior_carry`=\"gated\" learns its gate from a loss on a carried prior, which "
-                f"train_prior_mode={self.train_prior_mode!r} (bptt_write_back={self.bptt_write_back!r}) never "
-                "differentiates; the gate would stay at g = prior_carry_init_keep. Train it with "
-                "train_prior_mode=\"bptt\" (bptt_write_back \"one_step\" or \"euler\") or \"warm\"."
+                f"train_prior_mode={self.train_prior_mode!r} never differentiates; the gate would stay at its "
+                "initial value. Train it with train_prior_mode=\"bptt\" or \"warm\"."
             )
-        if not self.scene_tokens and self.prior_mode == "recurrent":
+
+    def _check_inference_options(self) -> None:
+        """Evaluation and inference options: the donor test, noise scales, early re-planning."""
+        self._check_choice("prior_source", PRIOR_SOURCES)
+        if self.prior_source == "donor" and self.prior_mode != "recurrent":
             raise EvoSceneConfigError(
-                "`scene_tokens`=false leaves nothing to write back as a prior; set prior_mode=\"cold\" with it."
+                "`prior_source`=\"donor\" swaps the carried prior between episodes, but `prior_mode`="
+                f"{self.prior_mode!r} carries none; set prior_mode=\"recurrent\" with it."
             )
-        if not self.key_frame_offsets:
-            self.key_frame_offsets = default_key_frame_offsets(self.n_action_steps, self.num_key_frames)
-        offsets = list(self.key_frame_offsets)
-        if len(offsets) != self.num_key_frames:
+        if self.replan_mismatch < 0:
             raise EvoSceneConfigError(
-                f"`key_frame_offsets` has {len(offsets)} entries but `num_key_frames` is {self.num_key_frames}; "
-                "give one offset per key frame or leave key_frame_offsets empty for the default."
-            )
-        if any(b <= a for a, b in zip(offsets, offsets[1:])) or offsets[0] < 1 or offsets[-1] > self.chunk_size:
-            raise EvoSceneConfigError(
-                f"`key_frame_offsets` {offsets} must be strictly increasing within 1..chunk_size "
-                f"({self.chunk_size}); offset k names the scene after k executed actions."
-            )
-        self._check_key_frame_sampling()
-        if self.vlm_hidden_size % self.vlm_num_heads or self.vlm_num_heads % self.vlm_num_kv_heads:
-            raise EvoSceneConfigError(
-                "`vlm_hidden_size` must be divisible by `vlm_num_heads`, and `vlm_num_heads` by "
-                f"`vlm_num_kv_heads` (got {self.vlm_hidden_size}, {self.vlm_num_heads}, {self.vlm_num_kv_heads})."
+                f"`replan_mismatch` must be >= 0 (0 = off), got {self.replan_mismatch}; the prior mismatch is a mean "
+                "squared distance (0 = the observation agreed with the prediction, about 2 = unrelated scenes)."
             )
         if self.action_noise_scale < 0:
             raise EvoSceneConfigError(f"`action_noise_scale` must be >= 0 (1.0: the paper's draw; 0: the noise's "
@@ -421,11 +439,12 @@ class EvoSceneConfig(PreTrainedConfig):
         if self.scene_noise_scale < 0:
             raise EvoSceneConfigError(f"`scene_noise_scale` must be >= 0 (1.0: the paper's draw; 0: the noise's "
                                       f"mean), got {self.scene_noise_scale}.")
+
+    def _check_supervision(self) -> None:
+        """Training-only heads, their weights and their teacher."""
         for w in ("lambda_geo", "lambda_rep", "lambda_pred", "lambda_scene_fm"):
             if getattr(self, w) < 0:
                 raise EvoSceneConfigError(f"`{w}` must be >= 0, got {getattr(self, w)}.")
-
-        # --- training-only supervision ----------------------------------------------------------------
         if len(set(self.loss_hooks)) != len(self.loss_hooks):
             raise EvoSceneConfigError(f"`loss_hooks` {self.loss_hooks} names a hook twice; list each hook once.")
         if not self.teacher:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import contextvars
 import dataclasses
 import logging
@@ -15,12 +16,12 @@ from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
-from lerobot_evoscene.data.decision_calls import DecisionCalls
 from lerobot_evoscene.model.augmentation import random_shift, shift_offsets
 from lerobot_evoscene.model.evoscene_model import EvoSceneModel
 from lerobot_evoscene.model.flow_matching import interpolate, time_from_uniform, velocity_target
 from lerobot_evoscene.model.inputs import EvoSceneInputError, ModelInputs, parse_batch
 from lerobot_evoscene.model.key_frame_offsets import offsets_ending_at, sampled_offsets
+from lerobot_evoscene.model.prior_carry import PRIOR_CARRY_INIT_KEEP
 from lerobot_evoscene.model.lingbot_init import LingbotInitReport, init_from_lingbot, lingbot_checkpoint_files
 from lerobot_evoscene.model.scene_prefix import standardize
 from lerobot_evoscene.model.training_noise import SampleNoise
@@ -28,6 +29,7 @@ from lerobot_evoscene.prior_donor import donor_prior, with_donor_view
 from lerobot_evoscene.replanning import MismatchReplanner, prior_mismatch
 from lerobot_evoscene.scene_prior_store import STORE_FILE, ScenePriorStore
 from lerobot_evoscene.scene_state import RecurrentSceneState
+from lerobot_evoscene.truncated_bptt import split_calls, write_back
 import lerobot_evoscene.processor_evoscene  # noqa: F401  registers the tokenizer step for checkpoint reloads
 from lerobot_evoscene.model.tokenizer import (
     BYTE_TOKENIZER_NAME,
@@ -44,7 +46,7 @@ TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
 # a checkpoint saved without one loads with it at that initialisation, for fine-tuning, and says so.
 FIXED_INIT_MODULES = {
     "model.prior_carry.": "The gated prior carry is not in the checkpoint (trained with prior_carry=\"replace\"); "
-                          "it starts at its fixed initialisation, g = prior_carry_init_keep = {keep:g}.",
+                          "it starts at its fixed initialisation, g = {keep:g}.",
     "model.scene_to_state.": "The scene-to-state route is not in the checkpoint (trained with scene_to_state=false); "
                              "it starts at zero, so the policy acts as that checkpoint did until it is trained.",
     "model.scene_to_keypoints.": "The scene-to-keypoints route is not in the checkpoint (trained with "
@@ -97,9 +99,6 @@ class EvoScenePolicy(PreTrainedPolicy):
                                                               if lingbot_files else None)
         self._train_noise = SampleNoise(torch.initial_seed())
         self._prior_store = ScenePriorStore()
-        # Training only: lerobot-train passes the dataset's metadata; a reloaded policy for eval has none.
-        self._decision_calls = (DecisionCalls.from_dataset_meta(dataset_meta)
-                                if config.bptt_decision_weight != 1.0 and dataset_meta is not None else None)
         self._cue_recall = None
         if config.cue_recall_weight:
             from lerobot_evoscene.supervision.cue_recall import load_for_training
@@ -130,14 +129,7 @@ class EvoScenePolicy(PreTrainedPolicy):
 
     # --- LeRobot API -------------------------------------------------------------------------------
     def get_optim_params(self):
-        trainable = [(n, p) for n, p in self.named_parameters() if p.requires_grad]
-        if self.config.carry_lr_scale == 1.0:
-            return [p for _, p in trainable]
-        # One group per learning rate; a scheduler's LambdaLR keeps their ratio.
-        carry = [p for n, p in trainable if n.startswith(FIXED_INIT_PREFIXES)]
-        rest = [p for n, p in trainable if not n.startswith(FIXED_INIT_PREFIXES)]
-        return [{"params": rest},
-                {"params": carry, "lr": self.config.optimizer_lr * self.config.carry_lr_scale}]
+        return [p for p in self.parameters() if p.requires_grad]
 
     def reset(self):
         """Start of an episode: clear the action queue and the recurrent prior of every batch row."""
@@ -266,8 +258,6 @@ class EvoScenePolicy(PreTrainedPolicy):
         noise = noise if noise is not None else self._noise(inp.batch_size, inp.state.device)
         actions, scene, prefix = self._sample(inp, prior, noise, action_guidance=guidance, with_prefix=True,
                                               prefix=checked_prefix)
-        if recurrent and self.config.write_back_steps is not None:
-            scene = self.model.sample_scene(prefix, inp.state, noise[1], num_steps=self.config.write_back_steps)
         self._scene_state.commit(ticket, self.model.carry(prior, scene) if recurrent else None, actions,
                                  self._rescene(prefix, inp.state, noise[1], prior) if recurrent else None)
         carried = recurrent and ticket.prior is not None
@@ -289,8 +279,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         @torch.no_grad()
         def scene_after(executed: int) -> Tensor:
             offsets = offsets_ending_at(executed, cfg.num_key_frames, cfg.chunk_size)
-            scene = self.model.sample_scene(prefix, state, scene_noise, offsets,
-                                            cfg.write_back_steps)[:, offsets.index(executed)]
+            scene = self.model.sample_scene(prefix, state, scene_noise, offsets)[:, offsets.index(executed)]
             return self.model.carry(prior, scene)
 
         return scene_after
@@ -361,9 +350,7 @@ class EvoScenePolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         if self.config.train_prior_mode == "bptt":
-            from lerobot_evoscene.truncated_bptt import unrolled_loss
-
-            per_sample, logs = unrolled_loss(self, batch)
+            per_sample, logs = self.unrolled_loss(batch)
         else:
             inp = self._inputs(batch, training=True)
             stored = self.config.train_prior_mode == "stored"
@@ -378,6 +365,37 @@ class EvoScenePolicy(PreTrainedPolicy):
         if reduction == "none":
             return per_sample, logs
         return per_sample.mean(), logs
+
+    def unrolled_loss(self, batch: dict) -> tuple[Tensor, dict]:
+        """train_prior_mode="bptt" (lerobot_evoscene/truncated_bptt.py): (B,) loss averaged over each sample's
+        calls inside its episode, each call starting from the previous call's write-back with its graph; the
+        first from the scene the previous unroll of that episode handed on (cold at the episode start)."""
+        cfg = self.config
+        calls = split_calls(batch, cfg)
+        inp = self._inputs(calls[0][0], training=True)
+        b = inp.batch_size
+        index, episode = self._frame_keys(calls[0][0], b)
+        prior, hit = self._prior_store.lookup(index, episode, cfg.warm_prior_period, self.model.first_chunk_prior(b))
+        total = weight = 0.0
+        logs: dict[str, float] = {}
+        for i, (call, valid) in enumerate(calls):
+            if i:
+                inp = self._inputs(call, training=True)
+            per_sample, call_logs, prefix, _ = self.chunk_loss(call, inp, prior)
+            keep = valid.to(per_sample.device, per_sample.dtype)  # calls past the episode end carry no loss
+            total, weight = total + per_sample * keep, weight + keep
+            for k, v in call_logs.items():
+                logs[k] = logs.get(k, 0.0) + v / len(calls)
+            last = i == len(calls) - 1
+            with torch.no_grad() if last else contextlib.nullcontext():  # the last write-back only feeds the store
+                handed = write_back(self.model, prefix, inp.state, self._write_back_noise(call, b, inp.state.device),
+                                    prior, self.handed_on_key_frame)
+            if self.training:
+                self._prior_store.write(call["index"][valid], episode[valid], handed[valid])
+            prior = handed
+        logs["stored_prior"] = hit.float().mean().item()
+        logs["bptt_calls"] = float(sum(valid.float() for _, valid in calls).mean().item())  # calls in the episode
+        return total / torch.where(weight > 0, weight, torch.ones_like(weight)), logs  # all-padded samples: 0
 
     @property
     def handed_on_key_frame(self) -> int:
@@ -503,7 +521,7 @@ class EvoScenePolicy(PreTrainedPolicy):
                            "(e.g. %s)", len(missing_hooks), missing_hooks[:3])
         for prefix, message in FIXED_INIT_MODULES.items():
             if any(k.startswith(prefix) for k in fixed_init):
-                logger.warning(message.format(keep=model.config.prior_carry_init_keep))
+                logger.warning(message.format(keep=PRIOR_CARRY_INIT_KEEP))
         if left_out:
             heads = sorted({k.split(".")[1] for k in left_out})
             logger.info("Left out training-only heads %s (%d tensors): not used at deployment.", heads,

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 from torch import Tensor
 
-PRIOR_SOURCES = ("own", "donor")
-
 
 class DonorBatchError(ValueError):
     """The donor test needs another episode in the batch to take from."""

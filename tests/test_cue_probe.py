@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from lerobot_evoscene.tools.cue_probe import held_out_accuracy
+from cue_probe import held_out_accuracy
 
 
 def test_probe_reads_a_cue_the_states_hold_and_not_one_they_lack():
@@ -27,14 +27,14 @@ def test_probe_names_one_of_three_cues():
 
 
 def test_majority_rate_is_what_reading_nothing_scores():
-    from lerobot_evoscene.tools.cue_probe import majority_pc
+    from cue_probe import majority_pc
 
     assert majority_pc(["red", "red", "blue", "green"]) == 50.0
     assert majority_pc(np.array(["left"] * 3)) == 100.0
 
 
 def test_cue_gap_and_share_tell_a_loud_cue_from_a_faint_one():
-    from lerobot_evoscene.tools.cue_probe import cue_gap_and_share, shuffled_floor
+    from cue_probe import cue_gap_and_share, shuffled_floor
 
     rng = np.random.default_rng(2)
     labels = np.array(["left", "right"] * 100)
@@ -59,7 +59,7 @@ def test_the_state_token_inputs_are_what_the_expert_adds():
     from helpers import fixed_noise, make_batch, tiny_config
 
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
-    from lerobot_evoscene.tools.cue_probe import StateTokenInputs
+    from cue_probe import StateTokenInputs
 
     torch.manual_seed(0)
     p = EvoScenePolicy(tiny_config(scene_to_state=True, n_action_steps=2, chunk_size=4, num_key_frames=2)).eval()

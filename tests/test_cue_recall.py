@@ -110,10 +110,11 @@ def test_a_reloaded_policy_needs_no_targets_and_training_without_them_is_refused
 # --- real recordings ---------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_lit_targets_agree_with_the_dark_recording_until_the_cue_is_hidden(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_evoscene.data.cue_recall_targets import write_cue_recall_targets
+    from lerobot_evoscene.supervision.cue_recall_targets import write_cue_recall_targets
     from lerobot_evoscene.data.episode_events import read_episode_record
     from lerobot_evoscene.data.record_suite import record_suite
     from lerobot_evoscene.data.video import video_backend

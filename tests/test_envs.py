@@ -14,7 +14,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from lerobot_evoscene.data.keys import STATE_DIM, VIEWS  # noqa: E402
+from lerobot_evoscene.keys import STATE_DIM, VIEWS  # noqa: E402
 from lerobot_evoscene.envs import GYM_IDS, TASK_NAMES, EvoSceneFetchEnvConfig  # noqa: E402
 from lerobot_evoscene.envs.fetch_scene import MultiViewCamera  # noqa: E402
 from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv  # noqa: E402

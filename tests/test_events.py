@@ -11,7 +11,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from lerobot.envs.configs import EnvConfig  # noqa: E402
 
-from lerobot_evoscene.data.keys import VIEWS  # noqa: E402
+from lerobot_evoscene.keys import VIEWS  # noqa: E402
 from lerobot_evoscene.envs import EvoSceneFetchEnvConfig  # noqa: E402
 from lerobot_evoscene.envs.events import OCCLUDER, Event, format_events, parse_events  # noqa: E402
 from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv  # noqa: E402

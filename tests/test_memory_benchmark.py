@@ -126,7 +126,7 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
                for name in memory.EVALS)
 
     # Where each episode went: the candidate the arm came closest to after the decision, beside success.
-    from lerobot_evoscene.tools.memory_outcomes import outcomes
+    from memory_outcomes import outcomes
 
     result = outcomes(folder / "train" / "checkpoints" / "last" / "pretrained_model", "remember_side", 2, 5000,
                       policy_args={"prior_mode": "cold"})
@@ -139,7 +139,7 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
     assert sum(counts) == 2
 
     # What the carried scene holds of the cue at three calls: held-out accuracy of a probe on frozen states.
-    from lerobot_evoscene.tools.cue_probe import CALLS, cue_probe
+    from cue_probe import CALLS, cue_probe
 
     probe = cue_probe(folder / "train" / "checkpoints" / "last" / "pretrained_model", "remember_side", 10, 5000,
                       policy_args={"scene_noise_scale": "0"})
@@ -160,7 +160,7 @@ def test_init_from_needs_that_checkpoint(tmp_path):
 
 
 def test_policy_args_are_read_as_their_fields_types():
-    from lerobot_evoscene.tools.memory_replay import _cast_like, policy_overrides
+    from memory_replay import _cast_like, policy_overrides
 
     args = policy_overrides(["scene_noise_scale=0", "prior_mode=cold", "donor_view=", "num_inference_steps=4"])
     assert args == {"scene_noise_scale": "0", "prior_mode": "cold", "donor_view": "", "num_inference_steps": "4"}

@@ -8,7 +8,7 @@ import torch
 from helpers import fixed_noise, make_batch, tiny_config, unroll_window
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
-from lerobot_evoscene.model.prior_carry import GatedPriorCarry
+from lerobot_evoscene.model.prior_carry import PRIOR_CARRY_INIT_KEEP, GatedPriorCarry
 from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
 
 GATED = dict(prior_carry="gated", train_prior_mode="bptt", bptt_chunks=3, n_action_steps=2, chunk_size=4,
@@ -27,6 +27,7 @@ def test_the_gate_starts_at_the_mean_of_prior_and_scene_and_broadcasts_over_key_
     torch.testing.assert_close(carry(prior, scene[:, 1]), (prior + scene[:, 1]) / 2)
     keep = GatedPriorCarry(8, init_keep=0.9)
     torch.testing.assert_close(keep(prior, scene), 0.9 * prior[:, None] + 0.1 * scene)
+    assert PRIOR_CARRY_INIT_KEEP == 0.5  # what the policy builds: the only keep that passed (docs/notebook/)
 
 
 def test_replace_hands_on_the_scene_and_gated_mixes_in_the_prior_it_started_from():
@@ -58,14 +59,12 @@ def test_the_unroll_teaches_the_gate():
 
 
 def test_a_gate_that_is_never_differentiated_is_refused():
-    for kw in ({"train_prior_mode": "cold"}, {"train_prior_mode": "stored"}, {"bptt_write_back": "deployed"}):
+    for kw in ({"train_prior_mode": "cold"}, {"train_prior_mode": "stored"}):
         with pytest.raises(EvoSceneConfigError, match="gate would stay"):
             tiny_config(**{**GATED, **kw})
     tiny_config(**{**GATED, "train_prior_mode": "warm"})
     with pytest.raises(EvoSceneConfigError, match="prior_carry"):
         tiny_config(prior_carry="gru")
-    with pytest.raises(EvoSceneConfigError, match="strictly between 0 and 1"):
-        tiny_config(**{**GATED, "prior_carry_init_keep": 1.0})
 
 
 def test_a_gated_checkpoint_reloads_equal(tmp_path):
@@ -91,11 +90,10 @@ def test_a_replace_checkpoint_loads_with_the_gate_at_its_fixed_start(tmp_path, c
     replace.save_pretrained(tmp_path / "ckpt")
     torch.manual_seed(1)  # a different seed: the gate's start must not depend on it
     with caplog.at_level(logging.WARNING):
-        gated = EvoScenePolicy.from_pretrained(tmp_path / "ckpt",
-                                               config=tiny_config(**GATED, prior_carry_init_keep=0.8))
-    assert "gated prior carry is not in the checkpoint" in caplog.text and "= 0.8" in caplog.text
+        gated = EvoScenePolicy.from_pretrained(tmp_path / "ckpt", config=tiny_config(**GATED))
+    assert "gated prior carry is not in the checkpoint" in caplog.text and "g = 0.5" in caplog.text
     gate = gated.model.prior_carry.gate
     assert gate.weight.abs().sum() == 0
-    torch.testing.assert_close(torch.sigmoid(gate.bias), torch.full_like(gate.bias, 0.8))
+    torch.testing.assert_close(torch.sigmoid(gate.bias), torch.full_like(gate.bias, 0.5))
     for k, v in replace.state_dict().items():
         torch.testing.assert_close(gated.state_dict()[k], v)

@@ -13,7 +13,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from lerobot_evoscene.data.keys import (  # noqa: E402
+from lerobot_evoscene.keys import (  # noqa: E402
     VIEWS,
     depth_key,
     extrinsics_key,
@@ -35,6 +35,7 @@ def suite_ds(tmp_path_factory):
     return root, report
 
 
+@pytest.mark.slow
 def test_report_and_layout(suite_ds):
     root, report = suite_ds
     assert report.episodes == 2 and report.frames > 40 and report.seeds[:1] == [7]
@@ -43,6 +44,7 @@ def test_report_and_layout(suite_ds):
         assert list((root / "videos" / image_key(v)).rglob("*.mp4"))
 
 
+@pytest.mark.slow
 def test_round_trip_with_future_frames_and_padding(suite_ds):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -75,6 +77,7 @@ def test_round_trip_with_future_frames_and_padding(suite_ds):
     assert (first[image_key("head")][1] - first[image_key("head")][0]).abs().mean() > 1e-3
 
 
+@pytest.mark.slow
 def test_teacher_keys_round_trip_and_match_env(suite_ds):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -102,6 +105,7 @@ def test_teacher_keys_round_trip_and_match_env(suite_ds):
     env.close()
 
 
+@pytest.mark.slow
 def test_dataset_keys_match_env_config(suite_ds):
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.envs.utils import env_to_policy_features
@@ -114,6 +118,7 @@ def test_dataset_keys_match_env_config(suite_ds):
     assert {k: (f.type, f.shape) for k, f in from_ds.items()} == {k: (f.type, f.shape) for k, f in from_env.items()}
 
 
+@pytest.mark.slow
 def test_refuses_to_overwrite_unless_asked(suite_ds, tmp_path):
     root, _ = suite_ds
     with pytest.raises(FileExistsError, match="already exists. Pass --overwrite"):
@@ -125,6 +130,7 @@ def test_refuses_to_overwrite_unless_asked(suite_ds, tmp_path):
     assert out == target and not (target / "stale.txt").exists() and (target / "meta" / "info.json").exists()
 
 
+@pytest.mark.slow
 def test_failed_expert_episodes_are_not_written(tmp_path):
     # Three steps are too few for any expert: every attempt fails, nothing is saved, the error says so.
     with pytest.raises(RuntimeError, match=r"succeeded on only 0 of 12 attempts"):
@@ -141,6 +147,7 @@ def test_bad_arguments(tmp_path):
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
+@pytest.mark.slow
 def test_cli_rejects_existing_root_and_unknown_task(suite_ds):
     root, _ = suite_ds
     cmd = [sys.executable, "-m", "lerobot_evoscene.data.record_suite", "--repo-id", "local/x", "--episodes", "1"]
@@ -151,6 +158,7 @@ def test_cli_rejects_existing_root_and_unknown_task(suite_ds):
     assert r.returncode == 2 and "invalid choice: 'lift'" in r.stderr and "pick_place" in r.stderr
 
 
+@pytest.mark.slow
 def test_event_schedule_round_trips_per_episode(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -173,6 +181,7 @@ def test_event_schedule_round_trips_per_episode(tmp_path):
     assert sorted(p.name for p in (root / EVENTS_DIR).iterdir()) == ["episode_000000.json", "episode_000001.json"]
 
 
+@pytest.mark.slow
 def test_privileged_teacher_is_recorded_as_such(tmp_path):
     from lerobot_evoscene.data.teacher_data import teacher_view
 
@@ -185,6 +194,7 @@ def test_privileged_teacher_is_recorded_as_such(tmp_path):
                             privileged_teacher=True)
 
 
+@pytest.mark.slow
 def test_no_events_no_schedule_files(suite_ds):
     from lerobot_evoscene.data.episode_events import EVENTS_DIR, read_episode_record
 
@@ -232,3 +242,22 @@ def test_metaworld_round_trip(tmp_path):
     assert item["observation.image"].shape == (3, 480, 480)
     assert item["observation.state"].shape == (4,) and item["action"].shape == (2, 4)
     assert item["task"]
+
+
+@pytest.mark.slow
+def test_recording_prints_its_own_progress_only_unless_verbose(tmp_path):
+    """libav's per-file lines (LeRobot hands libav back its terminal logger after each encode) and datasets'
+    "Map:" bar are silenced; --verbose shows them."""
+    outputs = {}
+    for verbose in (False, True):
+        root = tmp_path / f"ds_{verbose}"
+        cmd = [sys.executable, "-m", "lerobot_evoscene.data.record_suite", "--root", str(root), "--repo-id",
+               "local/quiet", "--task", "reach", "--episodes", "2", "--resolution", "32", "--no-teacher"]
+        run = subprocess.run(cmd + (["--verbose"] if verbose else []), capture_output=True, text=True,
+                             timeout=300, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+        assert run.returncode == 0, run.stderr[-2000:]
+        outputs[verbose] = run.stdout + run.stderr
+    noise = ("moving the moov atom", "Map:")
+    assert not any(n in outputs[False] for n in noise), outputs[False][-2000:]
+    assert "record reach" in outputs[False] and "wrote 2 episodes" in outputs[False]
+    assert any(n in outputs[True] for n in noise)

@@ -52,6 +52,7 @@ def recording_and_policy(tmp_path_factory):
     return root, ckpt
 
 
+@pytest.mark.slow
 def test_carry_changes_s_p_after_the_first_chunk_and_cold_never_carries(recording_and_policy):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
@@ -92,6 +93,7 @@ def test_carry_changes_s_p_after_the_first_chunk_and_cold_never_carries(recordin
 
 
 
+@pytest.mark.slow
 def test_probe_end_to_end_scores_every_condition_on_held_out_episodes(recording_and_policy, tmp_path):
     root, ckpt = recording_and_policy
     out, fig = tmp_path / "probe.json", tmp_path / "probe.png"
@@ -113,6 +115,7 @@ def test_probe_end_to_end_scores_every_condition_on_held_out_episodes(recording_
     assert open(fig, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_probe_refuses_a_recording_without_teacher_depth(recording_and_policy, tmp_path):
     from lerobot_evoscene.data.record_suite import record_suite
 

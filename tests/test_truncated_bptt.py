@@ -59,19 +59,18 @@ def last_call_pixel_grad(p):
 
 
 def test_a_later_calls_loss_reaches_the_first_frame_through_the_written_back_prior():
-    for write in ("one_step", "euler"):
-        grad, logs = last_call_pixel_grad(build(bptt_write_back=write))
-        assert grad[:, 0].abs().sum() > 0, write  # frame t, two calls back
-        assert grad[:, 1].abs().sum() > 0, write
-        assert logs["bptt_calls"] == 1.0
+    grad, logs = last_call_pixel_grad(build())
+    assert grad[:, 0].abs().sum() > 0  # frame t, two calls back
+    assert grad[:, 1].abs().sum() > 0
+    assert logs["bptt_calls"] == 1.0
 
 
 def test_without_the_carried_graph_the_first_frame_gets_no_gradient(monkeypatch):
     """The same unroll with each write-back detached: the property above is the unroll's doing."""
-    import lerobot_evoscene.truncated_bptt as bptt
+    import lerobot_evoscene.modeling_evoscene as modeling
 
-    real = bptt.write_back
-    monkeypatch.setattr(bptt, "write_back", lambda *a: real(*a).detach())
+    real = modeling.write_back
+    monkeypatch.setattr(modeling, "write_back", lambda *a: real(*a).detach())
     grad, _ = last_call_pixel_grad(build())
     assert grad[:, 0].abs().sum() == 0
 
@@ -93,32 +92,25 @@ def test_calls_past_the_episode_end_carry_no_loss():
     assert not torch.allclose(a, c)
 
 
-@pytest.mark.parametrize("write_back_mode", ["euler", "deployed"])
-def test_integrating_write_backs_are_the_deployed_prior(write_back_mode):
-    p = build(bptt_write_back=write_back_mode)
-    batch = unroll_window(p.config, [10, 20], [0, 0])
-    call, _ = split_calls(batch, p.config)[0]
+def hand_on(p, call, prior, seed):
+    """What `call`, encoded over `prior`, hands to the next call under training-noise seed `seed`."""
     inp = p._inputs(call, training=True)
-    prior = p.model.first_chunk_prior(2)
-    with torch.no_grad():
-        prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior)
-        p.reseed_training_noise(3)
-        handed = write_back(p, prefix, inp, call)
-        p.reseed_training_noise(3)
-        _, a_noise, z_noise, _, _ = p._draw_training_noise(call, 2, "cpu", p.model.num_scene_frames)
-        _, scene = p._sample(inp, prior, noise=(a_noise, z_noise))
-    torch.testing.assert_close(handed, scene[:, p.handed_on_key_frame])
+    prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, prior)
+    p.reseed_training_noise(seed)
+    noise = p._write_back_noise(call, inp.batch_size, "cpu")
+    return write_back(p.model, prefix, inp.state, noise, prior, p.handed_on_key_frame), prefix, noise
 
 
-def test_deployed_write_back_carries_no_gradient():
-    """"deployed": each call trains from the deployed chain's prior, and no loss reaches an earlier frame."""
-    p = build(bptt_write_back="deployed")
-    grad, _ = last_call_pixel_grad(p)
-    assert grad[:, 0].abs().sum() == 0 and grad[:, 1].abs().sum() == 0 and grad[:, 2].abs().sum() > 0
+def test_the_write_back_is_one_euler_step_from_the_calls_scene_noise():
+    """ẑ = ε - v_z(ε, τ=1) at the handed-on key frame, keeping the graph to the prefix."""
+    p = build()
     call, _ = split_calls(unroll_window(p.config, [10, 20], [0, 0]), p.config)[0]
-    inp = p._inputs(call, training=True)
-    prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, p.model.first_chunk_prior(2))
-    assert prefix.s_p.requires_grad and not write_back(p, prefix, inp, call).requires_grad
+    prior = p.model.first_chunk_prior(2)
+    handed, prefix, (a_noise, z_noise) = hand_on(p, call, prior, 3)
+    assert handed.requires_grad and prefix.s_p.requires_grad
+    tau = torch.ones(2)
+    _, v_z = p.model.velocity(prefix, p._inputs(call, training=True).state, z_noise, a_noise, tau)
+    torch.testing.assert_close(handed, (z_noise - v_z)[:, p.handed_on_key_frame])
 
 
 def test_the_next_unroll_starts_from_what_the_last_one_handed_on(tmp_path):
@@ -135,65 +127,18 @@ def test_the_next_unroll_starts_from_what_the_last_one_handed_on(tmp_path):
 def test_bad_settings_and_batches_are_refused():
     with pytest.raises(EvoSceneConfigError, match="bptt_chunks"):
         tiny_config(train_prior_mode="bptt", bptt_chunks=1)
-    with pytest.raises(EvoSceneConfigError, match="bptt_write_back"):
-        tiny_config(train_prior_mode="bptt", bptt_write_back="exact")
     p = build()
     with pytest.raises(EvoSceneInputError, match="observation_delta_indices"):
         p.forward(make_batch(p.config, b=2))  # one frame, one chunk: not an unroll
 
 
-@pytest.mark.parametrize("write_back_mode", ["one_step", "euler"])
-def test_scene_noise_scale_zero_makes_the_write_back_independent_of_the_noise_draw(write_back_mode):
+def test_scene_noise_scale_zero_makes_the_write_back_independent_of_the_noise_draw():
     handed = {}
     for scale in (0.0, 1.0):
-        p = build(bptt_write_back=write_back_mode, scene_noise_scale=scale)
-        batch = unroll_window(p.config, [10, 20], [0, 0])
-        call, _ = split_calls(batch, p.config)[0]
-        inp = p._inputs(call, training=True)
+        p = build(scene_noise_scale=scale)
+        call, _ = split_calls(unroll_window(p.config, [10, 20], [0, 0]), p.config)[0]
         with torch.no_grad():
-            prefix = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, p.model.first_chunk_prior(2))
             for seed in (3, 4):
-                p.reseed_training_noise(seed)
-                handed[scale, seed] = write_back(p, prefix, inp, call)
+                handed[scale, seed] = hand_on(p, call, p.model.first_chunk_prior(2), seed)[0]
     torch.testing.assert_close(handed[0.0, 3], handed[0.0, 4])
     assert not torch.allclose(handed[1.0, 3], handed[1.0, 4])
-
-
-def test_the_decision_call_weighs_its_loss_by_bptt_decision_weight(monkeypatch):
-    """Row 0's second call (frame 12) is its episode's decision call; row 1's episode has none; row 2's decision
-    call falls past its episode end. The sample's loss is the weighted mean of its calls' losses."""
-    from lerobot_evoscene.data.decision_calls import DecisionCalls
-
-    weight = 5.0
-    p = build(bptt_decision_weight=weight)
-    p._decision_calls = DecisionCalls({0: 12, 2: 34})
-    per_call = []
-    real = p.chunk_loss
-
-    def recorded(*a, **k):
-        out = real(*a, **k)
-        per_call.append(out[0].detach())
-        return out
-
-    monkeypatch.setattr(p, "chunk_loss", recorded)
-    batch = unroll_window(p.config, [10, 20, 30], [0, 1, 2])
-    batch[f"{OBS_STATE}_is_pad"][2, 2] = True  # row 2's frame 34 is past its episode's end
-    loss, logs = p.forward(batch, reduction="none")
-    calls = torch.stack(per_call, dim=1)  # (B, W)
-    expected = torch.stack([
-        (calls[0, 0] + weight * calls[0, 1] + calls[0, 2]) / (2 + weight),
-        calls[1].mean(),
-        calls[2, :2].mean(),
-    ])
-    torch.testing.assert_close(loss.detach(), expected)
-    assert logs["decision_calls"] == pytest.approx(1 / 3)
-
-
-def test_decision_weighting_needs_an_unroll_and_the_datasets_records():
-    with pytest.raises(EvoSceneConfigError, match="does not unroll"):
-        tiny_config(train_prior_mode="cold", bptt_decision_weight=4.0)
-    with pytest.raises(EvoSceneConfigError, match="must be > 0"):
-        tiny_config(train_prior_mode="bptt", bptt_decision_weight=0.0)
-    p = build(bptt_decision_weight=4.0)  # no dataset_meta: nothing says where the decisions are
-    with pytest.raises(EvoSceneInputError, match="without its metadata"):
-        p.forward(unroll_window(p.config, [10], [0]))

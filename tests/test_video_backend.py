@@ -14,7 +14,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from lerobot_evoscene.data.keys import VIEWS, image_key  # noqa: E402
+from lerobot_evoscene.keys import VIEWS, image_key  # noqa: E402
 from lerobot_evoscene.data.record_suite import record_suite_report  # noqa: E402
 from lerobot_evoscene.data.video import BACKENDS, video_backend  # noqa: E402
 
@@ -70,6 +70,7 @@ def test_fallback_is_pyav_with_one_short_line(monkeypatch, caplog):
     assert not logging.getLogger("lerobot.utils.import_utils").disabled
 
 
+@pytest.mark.slow
 def test_torchcodec_and_pyav_decode_the_same_frames(suite_ds):
     root, report = suite_ds
     if video_backend() == "pyav":

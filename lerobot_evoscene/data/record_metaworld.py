@@ -21,7 +21,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from lerobot_evoscene.data.keys import ACTION_KEY, METAWORLD_IMAGE_KEY, STATE_KEY  # noqa: E402
+from lerobot_evoscene.keys import ACTION_KEY, METAWORLD_IMAGE_KEY, STATE_KEY  # noqa: E402
 from lerobot_evoscene.data.recording import RecordReport, create_dataset, prepare_root, record_episodes  # noqa: E402
 
 FPS = 80  # LeRobot's MetaworldEnv metadata["render_fps"] and MetaworldEnv config fps
@@ -82,6 +82,7 @@ def record_metaworld_report(
     seed: int = 0,
     overwrite: bool = False,
     max_steps: int = MAX_STEPS,
+    verbose: bool = False,
 ) -> RecordReport:
     from lerobot.envs.metaworld import MetaworldEnv
 
@@ -89,7 +90,7 @@ def record_metaworld_report(
         tasks = [t.strip() for t in tasks.split(",") if t.strip()]
     tasks = _check_tasks(tasks)
     root = prepare_root(root, overwrite)
-    dataset = create_dataset(root, repo_id, FPS, metaworld_features(), ROBOT_TYPE)
+    dataset = create_dataset(root, repo_id, FPS, metaworld_features(), ROBOT_TYPE, verbose=verbose)
     total = RecordReport(root=root)
     try:
         for task in tasks:
@@ -134,10 +135,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--max-steps", type=int, default=MAX_STEPS)
+    p.add_argument("--verbose", action="store_true", help="show the encoders' and datasets' own output per episode")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
-        report = record_metaworld_report(a.root, a.repo_id, a.tasks, a.episodes, a.seed, a.overwrite, a.max_steps)
+        report = record_metaworld_report(a.root, a.repo_id, a.tasks, a.episodes, a.seed, a.overwrite, a.max_steps,
+                                         verbose=a.verbose)
     except (FileExistsError, ValueError) as e:
         p.error(str(e))
     print(report.summary())

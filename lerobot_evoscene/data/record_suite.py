@@ -4,7 +4,7 @@
         --task pick_place --episodes 50 --seed 0 [--randomized] [--overwrite] [--resolution 96] \
         [--events 'occlude:goal@8'] [--reobserve-steps 4] [--msaa-samples 4]
 
-Keys (see ``lerobot_evoscene.data.keys``): ``observation.images.{head,wrist,external}`` (video),
+Keys (see ``lerobot_evoscene.keys``): ``observation.images.{head,wrist,external}`` (video),
 ``observation.state`` float32 (10,), ``action`` float32 (4,). Teacher data
 ``teacher.{depth,intrinsics,extrinsics}.<view>`` goes to ``<root>/teacher_data/`` beside the dataset
 (see ``lerobot_evoscene.data.teacher_data``). Read videos back with LeRobot's default decoder
@@ -24,7 +24,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from lerobot_evoscene.data.keys import (  # noqa: E402
+from lerobot_evoscene.keys import (  # noqa: E402
     ACTION_DIM,
     ACTION_KEY,
     ACTION_NAMES,
@@ -92,6 +92,7 @@ def record_suite_report(
     reobserve_steps: int | None = None,
     msaa_samples: int = MSAA_SAMPLES,
     privileged_teacher: bool = False,
+    verbose: bool = False,
 ) -> RecordReport:
     from lerobot_evoscene.envs.experts import run_expert_episode
     from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
@@ -108,7 +109,7 @@ def record_suite_report(
         reobserve_steps=reobserve_steps, msaa_samples=msaa_samples,
     )  # fmt: skip
     try:
-        dataset = create_dataset(root, repo_id, FPS, suite_features(resolution), ROBOT_TYPE)
+        dataset = create_dataset(root, repo_id, FPS, suite_features(resolution), ROBOT_TYPE, verbose=verbose)
         pending: list[dict] = []
 
         def run(s: int, add) -> bool:
@@ -183,12 +184,14 @@ def main(argv: list[str] | None = None) -> None:
                    help="teacher depth from the simulator's full scene (occluders removed; remember_side: the pad the cue "
                         "names raised from the first step), so the Geometric Anchor's and Scene Predictor's targets "
                         "hold what the cameras lose; this goes beyond the paper, whose teachers see the images")
+    p.add_argument("--verbose", action="store_true", help="show the encoders' and datasets' own output per episode")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         report = record_suite_report(
             a.root, a.repo_id, a.task, a.episodes, a.seed, a.randomized, a.resolution, a.overwrite,
             not a.no_teacher, a.episode_length, a.events, a.reobserve_steps, a.msaa_samples, a.privileged_teacher,
+            verbose=a.verbose,
         )  # fmt: skip
     except (FileExistsError, ValueError) as e:
         p.error(str(e))

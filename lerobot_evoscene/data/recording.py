@@ -55,14 +55,26 @@ def prepare_root(root: str | Path, overwrite: bool) -> Path:
     return root
 
 
-def create_dataset(root: Path, repo_id: str, fps: int, features: dict, robot_type: str):
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    # Keep the progress bar readable: the AV1 encoder and libav log every file they write at info level.
+def quiet_library_output(verbose: bool = False) -> None:
+    """Keep the recorder's own progress bar readable: the AV1 encoder and libav log every file they write at
+    info level, and datasets draws a "Map:" bar for every episode it saves. LeRobot hands libav back to its own
+    terminal logger after each file it encodes (`restore_default_callback`), so libav's own threshold is set
+    too, which that logger obeys. `verbose` leaves all of it as the libraries set it."""
+    if verbose:
+        return
     os.environ.setdefault("SVT_LOG", "1")
     import av
+    import datasets
 
     av.logging.set_level(av.logging.ERROR)
+    av.logging.set_libav_level(av.logging.ERROR)
+    datasets.disable_progress_bars()
+
+
+def create_dataset(root: Path, repo_id: str, fps: int, features: dict, robot_type: str, verbose: bool = False):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    quiet_library_output(verbose)
     return LeRobotDataset.create(
         repo_id=repo_id,
         fps=fps,

@@ -1,7 +1,7 @@
 """Teacher data stored beside a LeRobotDataset: per-frame depth and camera parameters for training-only teachers.
 
 ``<root>/teacher_data/episode_XXXXXX.safetensors`` holds, per recorded episode, one (T, ...) tensor per teacher
-key (``teacher.depth.<view>`` and friends, see ``lerobot_evoscene.data.keys``) plus ``index``, the frames'
+key (``teacher.depth.<view>`` and friends, see ``lerobot_evoscene.keys``) plus ``index``, the frames'
 global dataset indices. Keeping it out of the dataset's table matters: LeRobot reads every table column of
 every sample it loads, and three depth maps per frame would dominate lerobot-train's data time. Only the
 teacher precompute (``lerobot_evoscene.data.precompute_teachers``) reads these files.

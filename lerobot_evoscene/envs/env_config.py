@@ -18,7 +18,7 @@ import gymnasium as gym
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_evoscene.data.keys import ACTION_DIM, ACTION_KEY, STATE_DIM, STATE_KEY, VIEWS, env_pixels_key, image_key
+from lerobot_evoscene.keys import ACTION_DIM, ACTION_KEY, STATE_DIM, STATE_KEY, VIEWS, env_pixels_key, image_key
 from lerobot_evoscene.envs.events import parse_events
 from lerobot_evoscene.envs.rendering import MSAA_SAMPLES, check_msaa_samples
 from lerobot_evoscene.envs.registration import gym_id

@@ -32,7 +32,7 @@ import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from lerobot_evoscene.data.keys import VIEWS
+from lerobot_evoscene.keys import VIEWS
 
 HIDE, SHOW, DROP_VIEW, DROP_VIEWS, MOVE, OCCLUDE = "hide", "show", "drop_view", "drop_views", "move", "occlude"
 KINDS: tuple[str, ...] = (HIDE, SHOW, DROP_VIEW, DROP_VIEWS, MOVE, OCCLUDE)

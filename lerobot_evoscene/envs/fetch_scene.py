@@ -23,7 +23,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv  # noqa: E402
 
-from lerobot_evoscene.data.keys import DEPTH_MAX_M, VIEWS  # noqa: E402
+from lerobot_evoscene.keys import DEPTH_MAX_M, VIEWS  # noqa: E402
 from lerobot_evoscene.envs.events import OCCLUDER, OCCLUDER_HALF, OCCLUDER_RGBA  # noqa: E402
 from lerobot_evoscene.envs.rendering import MSAA_SAMPLES, check_msaa_samples  # noqa: E402
 
@@ -194,7 +194,7 @@ class FetchScene(MujocoFetchEnv):
     """gymnasium-robotics' Fetch physics on an EvoScene scene.
 
     Only the robot is reset here; object placement belongs to the task. The GoalEnv observation carries
-    proprioception only (``observation`` = the 10-D state, ``data.keys.STATE_NAMES`` order).
+    proprioception only (``observation`` = the 10-D state, ``keys.STATE_NAMES`` order).
     """
 
     def __init__(self, spec: SceneSpec, block_gripper: bool = False, gripper_extra_height: float = 0.2):
@@ -432,7 +432,7 @@ class MultiViewCamera:
         return np.minimum(d, DEPTH_MAX_M).astype(np.float32)
 
     def intrinsics(self, view: str) -> np.ndarray:
-        """3x3 pinhole K in pixels, OpenCV convention (see ``lerobot_evoscene.data.keys``)."""
+        """3x3 pinhole K in pixels, OpenCV convention (see ``lerobot_evoscene.keys``)."""
         fovy = np.deg2rad(self.model.cam_fovy[self.camera_ids[view]])
         n = self.resolution
         f = 0.5 * n / np.tan(0.5 * fovy)

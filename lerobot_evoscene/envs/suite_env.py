@@ -2,7 +2,7 @@
 
 Observation (a Dict, as LeRobot's ``preprocess_observation`` reads it):
   - ``pixels``: {"head", "wrist", "external"} -> uint8 (R, R, 3) RGB
-  - ``agent_pos``: float32 (10,) proprioception only, see ``lerobot_evoscene.data.keys.STATE_NAMES``
+  - ``agent_pos``: float32 (10,) proprioception only, see ``lerobot_evoscene.keys.STATE_NAMES``
 Action: float32 (4,) in [-1, 1]: end-effector displacement (x, y, z, scaled by 0.05 m per step) and the
 gripper command (> 0 opens, < 0 closes), gymnasium-robotics' Fetch action.
 
@@ -26,7 +26,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 
-from lerobot_evoscene.data.keys import STATE_DIM, VIEWS  # noqa: E402
+from lerobot_evoscene.keys import STATE_DIM, VIEWS  # noqa: E402
 from lerobot_evoscene.envs.events import (  # noqa: E402
     OCCLUDER,
     EpisodeEvents,
@@ -161,7 +161,7 @@ class EvoSceneFetchEnv(gym.Env):
     def teacher_frame(self, privileged: bool = False) -> dict[str, dict[str, np.ndarray]]:
         """Per view: ``depth`` (R, R) float32 m, ``intrinsics`` (3, 3) and ``extrinsics`` (4, 4) float32.
 
-        Conventions are documented in ``lerobot_evoscene.data.keys``. ``privileged``: the depth is rendered from
+        Conventions are documented in ``lerobot_evoscene.keys``. ``privileged``: the depth is rendered from
         the simulator's full scene, without the occluder an ``occlude`` event dropped, so what lies under it
         (still there, unseen by the policy's cameras) shows in the teacher's depth, and with what the task's
         ``privileged_scene`` adds (remember_side: the pad the cue names, raised, from the first step).

@@ -116,7 +116,7 @@ class EvoSceneModel(nn.Module):
                                    if cfg.key_frame_sampling == "sampled" and self.num_scene_frames else None)
 
         # Built only for the gated carry, so checkpoints with the paper's write-back keep their exact keys.
-        self.prior_carry = GatedPriorCarry(d, cfg.prior_carry_init_keep) if cfg.prior_carry == "gated" else None
+        self.prior_carry = GatedPriorCarry(d) if cfg.prior_carry == "gated" else None
         self.scene_to_state = SceneToState(cfg.n_prior_slots, d, w) if cfg.scene_to_state else None
         self.scene_to_keypoints = (SceneToState(cfg.n_prior_slots, d, self.keypoints.state_features)
                                    if cfg.scene_to_keypoints else None)
@@ -235,9 +235,8 @@ class EvoSceneModel(nn.Module):
         return actions, scene, prefix
 
     def sample_scene(self, prefix: PrefixOutput, state: torch.Tensor, scene_noise: torch.Tensor,
-                     offsets=None, num_steps: int | None = None) -> torch.Tensor:
-        """The scene at `offsets` alone, over a kept prefix, in `num_steps` Euler steps (None:
-        num_inference_steps): (B, K, N_prior, D).
+                     offsets=None) -> torch.Tensor:
+        """The scene at `offsets` alone, over a kept prefix, in num_inference_steps Euler steps: (B, K, N_prior, D).
 
         Scene tokens never attend to action tokens (block-causal suffix), so leaving the actions out gives the
         scene a joint pass would give at these offsets, for the expert's cost over K x N_prior tokens.
@@ -247,5 +246,4 @@ class EvoSceneModel(nn.Module):
         def velocity(a, z, tau):
             return self.velocity(prefix, state, z, a, tau, offsets)
 
-        steps = self.cfg.num_inference_steps if num_steps is None else num_steps
-        return euler_integrate(velocity, no_actions, scene_noise, steps)[1]
+        return euler_integrate(velocity, no_actions, scene_noise, self.cfg.num_inference_steps)[1]

@@ -8,8 +8,8 @@ the write-back's error happens to hold it.
 "gated" (beyond the paper): s̄' = g ⊙ s̄ + (1 - g) ⊙ ẑ, with g = σ(W [ẑ; s̄] + b) per slot and feature, a
 GRU-style update gate. The scene loss still supervises ẑ alone, so the carried prior may keep what ẑ lost;
 an unrolled loss (`train_prior_mode="bptt"`) is what teaches the gate when to. W starts at zero and b at
-logit(`prior_carry_init_keep`), so g starts at that value everywhere: a fixed initialisation, so a checkpoint
-trained with "replace" can be fine-tuned with the gate added.
+logit(PRIOR_CARRY_INIT_KEEP), so g starts at that value everywhere: a fixed initialisation, so a checkpoint
+trained with "replace" can be fine-tuned with the gate added. (A keep of 0.9 trained worse: docs/notebook/memory.md.)
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ import math
 import torch
 from torch import nn
 
-PRIOR_CARRIES = ("replace", "gated")
+PRIOR_CARRY_INIT_KEEP = 0.5  # g before training: the old prior and the written-back scene weigh alike
 
 
 class GatedPriorCarry(nn.Module):
-    def __init__(self, dim: int, init_keep: float = 0.5):
+    def __init__(self, dim: int, init_keep: float = PRIOR_CARRY_INIT_KEEP):
         super().__init__()
         self.gate = nn.Linear(2 * dim, dim)
         nn.init.zeros_(self.gate.weight)

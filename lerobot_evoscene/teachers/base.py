@@ -110,7 +110,6 @@ def register_teacher(cls: type[Teacher]) -> type[Teacher]:
 
 
 def teacher_class(name: str) -> type[Teacher]:
-    _import_builtin_teachers()
     if name not in _TEACHERS:
         raise TeacherError(
             f"`teacher`={name!r} is not a known teacher; choose one of {sorted(_TEACHERS)} or register your own "
@@ -120,14 +119,9 @@ def teacher_class(name: str) -> type[Teacher]:
 
 
 def registered_teachers() -> list[str]:
-    _import_builtin_teachers()
     return sorted(_TEACHERS)
 
 
 def make_teacher(name: str, grid: TeacherGrid, model_path: str | None = None) -> Teacher:
     return teacher_class(name)(grid, model_path)
 
-
-def _import_builtin_teachers() -> None:
-    import lerobot_evoscene.teachers.hf_depth  # noqa: F401
-    import lerobot_evoscene.teachers.sim_geometry  # noqa: F401

@@ -7,7 +7,7 @@
   POINT_FREQUENCIES octaves and averaged per token. Shared-frame points make the views agree where they see
   the same surface, and the encoding keeps position information under the per-token LayerNorm of L_rep.
 
-Data conventions are those of ``lerobot_evoscene.data.keys`` (z-depth in metres, OpenCV K and T_wc).
+Data conventions are those of ``lerobot_evoscene.keys`` (z-depth in metres, OpenCV K and T_wc).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import math
 import torch
 import torch.nn.functional as F
 
-from lerobot_evoscene.data.keys import teacher_column
+from lerobot_evoscene.keys import teacher_column
 from lerobot_evoscene.teachers.base import Teacher, register_teacher, view_name
 
 DEPTH_SUBGRID = 2
@@ -26,7 +26,7 @@ POINT_BASE_PERIOD_M = 4.0  # the coarsest octave spans the whole scene; the fine
 MIN_DEPTH_M = 1e-3
 
 
-# Column names for any view name (data.keys validates against the suite's own views only).
+# Column names for any view name (keys validates against the suite's own views only).
 def depth_key(view: str) -> str:
     return teacher_column("depth", view)
 

@@ -120,6 +120,8 @@ def parse_args(argv=None):
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="lerobot-train preset")
     p.add_argument("--policy-arg", action="append", default=[], help="extra --policy.* override, repeatable")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
+    p.add_argument("--verbose", action="store_true",
+                   help="also show the video encoders' and datasets' own output while recording")
     return p.parse_args(argv)
 
 
@@ -145,7 +147,7 @@ def main(argv=None) -> dict:
 
     report = record_suite_report(data_root, repo_id, args.task, args.episodes, seed=args.seed,
                                  randomized=args.randomized, resolution=args.resolution, teacher=True,
-                                 msaa_samples=args.msaa_samples)
+                                 msaa_samples=args.msaa_samples, verbose=args.verbose)
     print("  " + report.summary(), flush=True)
 
     banner(2, total, f"Training EvoScene ({args.config.name}, {args.steps} steps) with lerobot-train")

@@ -160,7 +160,7 @@ def scene_depth_probe(checkpoint: Path, dataset_root: Path, repo_id: str, held_o
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
 
-    from lerobot_evoscene.data.keys import depth_key
+    from lerobot_evoscene.keys import depth_key
     from lerobot_evoscene.data.teacher_data import read_columns
     from lerobot_evoscene.data.video import video_backend
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy

@@ -6,7 +6,7 @@ in-process with a checkpoint (seeds seed, seed+1, ..., the seeds lerobot-eval gi
 per episode the candidate the gripper came closest to after the decision step, how close, and success. An
 arm that never covered half its way to any candidate went for "none" (it held still or wandered).
 
-    python -m lerobot_evoscene.tools.memory_outcomes --checkpoint CKPT --task remember_side --episodes 50 \
+    python benchmarks/memory_outcomes.py --checkpoint CKPT --task remember_side --episodes 50 \
         --seed 5000 --out outcomes.json [--events "show:cue@cue"] [--policy-arg prior_mode=cold]
 """
 
@@ -22,7 +22,7 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 # MUJOCO_GL is set first.
-from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay, policy_overrides  # noqa: E402
+from memory_replay import add_replay_args, load_replay, policy_overrides  # noqa: E402
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 NONE = "none"  # went for no candidate

@@ -3,7 +3,7 @@ training on the dark recording of the same episodes.
 
     python -m lerobot_evoscene.data.record_suite --root LIT --task remember_side --episodes 200 --randomized \
         --events=show:cue@cue ...                      # the same episodes (same seeds), the cue never hidden
-    python -m lerobot_evoscene.data.cue_recall_targets --checkpoint CKPT --lit-root LIT --root DATA
+    python -m lerobot_evoscene.supervision.cue_recall_targets --checkpoint CKPT --lit-root LIT --root DATA
 
 Writes ``<DATA>/teachers/cue_recall.safetensors``. The two recordings must be the same episodes frame for frame:
 the suite's experts act on the hidden fact, never on what the cameras show, so keeping the cue in view changes

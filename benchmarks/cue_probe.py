@@ -16,7 +16,7 @@ At each, a linear probe (ridge on one-hot answers, strength chosen on held-out e
 frozen states of some episodes and read on the others (5 folds over episodes); its held-out accuracy against
 the majority answer's rate says how much of the cue each state still holds. Nothing is trained in the policy.
 
-    python -m lerobot_evoscene.tools.cue_probe --checkpoint CKPT --task remember_side --episodes 80 \
+    python benchmarks/cue_probe.py --checkpoint CKPT --task remember_side --episodes 80 \
         --seed 5000 --out cue_probe.json [--events "show:cue@cue"] [--policy-arg scene_noise_scale=0]
 """
 
@@ -31,7 +31,7 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 # MUJOCO_GL is set first.
-from lerobot_evoscene.tools.memory_replay import add_replay_args, load_replay, policy_overrides  # noqa: E402
+from memory_replay import add_replay_args, load_replay, policy_overrides  # noqa: E402
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 CALLS = ("last_cue_call", "first_delay_call", "decision_call")
