@@ -37,7 +37,7 @@ def measure(checkpoint: str, lit_root: str, root: str, episodes: int, repo_id: s
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
 
-    from lerobot_evoscene.supervision.cue_recall_targets import check_same_episodes, recording_columns
+    from lerobot_evoscene.memory.cue_recall_targets import check_same_episodes, recording_columns
     from lerobot_evoscene.data.episode_events import read_episode_record
     from lerobot_evoscene.data.video import video_backend
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy

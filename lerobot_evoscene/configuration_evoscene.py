@@ -21,7 +21,7 @@ logger = logging.getLogger(__name__)
 
 BACKBONE_FAMILIES = ("qwen2_5_vl",)
 PRIOR_MODES = ("recurrent", "cold")
-PRIOR_CARRIES = ("replace", "gated")  # see lerobot_evoscene/model/prior_carry.py
+PRIOR_CARRIES = ("replace", "gated")  # see lerobot_evoscene/memory/prior_carry.py
 PRIOR_SOURCES = ("own", "donor")  # see lerobot_evoscene/prior_donor.py
 TRAIN_PRIOR_MODES = ("cold", "warm", "stored", "bptt")
 TIME_SAMPLINGS = ("uniform", "beta")
@@ -109,25 +109,25 @@ class EvoSceneConfig(PreTrainedConfig):
     # suffix (a stateless pi0.5-style baseline: no scene FM, so prior_mode must be "cold").
     scene_tokens: bool = True
     prior_mode: str = "recurrent"  # inference: "recurrent" writes ẑ^(k_K) back; "cold" = prior-off ablation
-    # How the written-back scene becomes the next prior (lerobot_evoscene/model/prior_carry.py): "replace" the
+    # How the written-back scene becomes the next prior (lerobot_evoscene/memory/prior_carry.py): "replace" the
     # paper's ẑ^(k_K); "gated" (beyond the paper) a learned update gate between the old prior and ẑ^(k_K).
     prior_carry: str = "replace"
-    # Beyond the paper (lerobot_evoscene/model/scene_to_state.py): the corrected scene s_p also enters the
+    # Beyond the paper (lerobot_evoscene/memory/scene_to_state.py): the corrected scene s_p also enters the
     # expert's state token through a zero-initialised projection, a direct route to what the prior carries.
     scene_to_state: bool = False
     # Beyond the paper (the same module): s_p also enters the keypoint features of the state token's input, where a
     # checkpoint that reads a cue from its keypoints' presence already looks; needs keypoints routed to the state.
     scene_to_keypoints: bool = False
-    # Beyond the paper, privileged (lerobot_evoscene/supervision/cue_recall.py): weight of a loss that trains the
+    # Beyond the paper, privileged (lerobot_evoscene/memory/cue_recall.py): weight of a loss that trains the
     # scene-to-keypoints route to write back the keypoint features a counterfactual recording with the cue kept in
     # view shows at the same frame. 0: off. `cue_recall_targets`: that file; empty, the training dataset's
-    # <root>/teachers/cue_recall.safetensors (lerobot_evoscene.supervision.cue_recall_targets writes it).
+    # <root>/teachers/cue_recall.safetensors (lerobot_evoscene.memory.cue_recall_targets writes it).
     cue_recall_weight: float = 0.0
     cue_recall_targets: str = ""
     # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
-    # on in the previous pass over the data (lerobot_evoscene/scene_prior_store.py); "bptt" unrolls
+    # on in the previous pass over the data (lerobot_evoscene/memory/scene_prior_store.py); "bptt" unrolls
     # `bptt_chunks` consecutive control calls with the gradient through each written-back prior
-    # (lerobot_evoscene/truncated_bptt.py).
+    # (lerobot_evoscene/memory/truncated_bptt.py).
     train_prior_mode: str = "cold"
     bptt_chunks: int = 3
     # Early re-planning (lerobot_evoscene/replanning.py, beyond the paper): > 0 re-observes at the key frames inside

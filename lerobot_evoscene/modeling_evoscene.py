@@ -21,15 +21,15 @@ from lerobot_evoscene.model.evoscene_model import EvoSceneModel
 from lerobot_evoscene.model.flow_matching import interpolate, time_from_uniform, velocity_target
 from lerobot_evoscene.model.inputs import EvoSceneInputError, ModelInputs, parse_batch
 from lerobot_evoscene.model.key_frame_offsets import offsets_ending_at, sampled_offsets
-from lerobot_evoscene.model.prior_carry import PRIOR_CARRY_INIT_KEEP
+from lerobot_evoscene.memory.prior_carry import PRIOR_CARRY_INIT_KEEP
 from lerobot_evoscene.model.lingbot_init import LingbotInitReport, init_from_lingbot, lingbot_checkpoint_files
 from lerobot_evoscene.model.scene_prefix import standardize
 from lerobot_evoscene.model.training_noise import SampleNoise
 from lerobot_evoscene.prior_donor import donor_prior, with_donor_view
 from lerobot_evoscene.replanning import MismatchReplanner, prior_mismatch
-from lerobot_evoscene.scene_prior_store import STORE_FILE, ScenePriorStore
+from lerobot_evoscene.memory.scene_prior_store import STORE_FILE, ScenePriorStore
 from lerobot_evoscene.scene_state import RecurrentSceneState
-from lerobot_evoscene.truncated_bptt import split_calls, write_back
+from lerobot_evoscene.memory.truncated_bptt import split_calls, write_back
 import lerobot_evoscene.processor_evoscene  # noqa: F401  registers the tokenizer step for checkpoint reloads
 from lerobot_evoscene.model.tokenizer import (
     BYTE_TOKENIZER_NAME,
@@ -42,7 +42,7 @@ logger = logging.getLogger(__name__)
 
 
 TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
-# Modules beyond the paper whose initialisation is fixed, not random (model/prior_carry.py, model/scene_to_state.py):
+# Modules beyond the paper whose initialisation is fixed, not random (memory/prior_carry.py, memory/scene_to_state.py):
 # a checkpoint saved without one loads with it at that initialisation, for fine-tuning, and says so.
 FIXED_INIT_MODULES = {
     "model.prior_carry.": "The gated prior carry is not in the checkpoint (trained with prior_carry=\"replace\"); "
@@ -101,7 +101,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         self._prior_store = ScenePriorStore()
         self._cue_recall = None
         if config.cue_recall_weight:
-            from lerobot_evoscene.supervision.cue_recall import load_for_training
+            from lerobot_evoscene.memory.cue_recall import load_for_training
 
             self._cue_recall = load_for_training(config, dataset_meta, self.image_keys, self.model.keypoints)
         self._scene_state = RecurrentSceneState(config.key_frame_offsets, config.chunk_size, config.n_action_steps)
@@ -367,7 +367,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         return per_sample.mean(), logs
 
     def unrolled_loss(self, batch: dict) -> tuple[Tensor, dict]:
-        """train_prior_mode="bptt" (lerobot_evoscene/truncated_bptt.py): (B,) loss averaged over each sample's
+        """train_prior_mode="bptt" (lerobot_evoscene/memory/truncated_bptt.py): (B,) loss averaged over each sample's
         calls inside its episode, each call starting from the previous call's write-back with its graph; the
         first from the scene the previous unroll of that episode handed on (cold at the episode start)."""
         cfg = self.config
@@ -458,7 +458,7 @@ class EvoScenePolicy(PreTrainedPolicy):
                 per_sample = per_sample + hook.weight * (term if term.ndim else term.expand(b))
                 logs[name] = term.mean().item()
         if cfg.cue_recall_weight and self.training:
-            from lerobot_evoscene.supervision.cue_recall import cue_recall_loss
+            from lerobot_evoscene.memory.cue_recall import cue_recall_loss
 
             if self._cue_recall is None:
                 raise EvoSceneInputError(

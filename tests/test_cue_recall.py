@@ -15,7 +15,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
 from lerobot_evoscene.model.inputs import EvoSceneInputError
 from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
-from lerobot_evoscene.supervision.cue_recall import CueRecallTargets, cue_recall_loss, default_targets_path
+from lerobot_evoscene.memory.cue_recall import CueRecallTargets, cue_recall_loss, default_targets_path
 
 RECALL = dict(keypoints_per_view=2, keypoint_route="state", keypoint_presence=True, scene_to_keypoints=True)
 FEATURES = (3, 2, 3)  # views, keypoints per view, (x, y, presence)
@@ -114,7 +114,7 @@ def test_a_reloaded_policy_needs_no_targets_and_training_without_them_is_refused
 def test_lit_targets_agree_with_the_dark_recording_until_the_cue_is_hidden(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_evoscene.supervision.cue_recall_targets import write_cue_recall_targets
+    from lerobot_evoscene.memory.cue_recall_targets import write_cue_recall_targets
     from lerobot_evoscene.data.episode_events import read_episode_record
     from lerobot_evoscene.data.record_suite import record_suite
     from lerobot_evoscene.data.video import video_backend

@@ -104,7 +104,7 @@ def test_the_configuration_is_a_leaf():
 def test_the_simulator_and_the_recorder_never_import_the_policy():
     g = graph()
     policy = {n for n in g if n.startswith(("lerobot_evoscene.model", "lerobot_evoscene.supervision",
-                                             "lerobot_evoscene.modeling_evoscene"))}
+                                             "lerobot_evoscene.memory", "lerobot_evoscene.modeling_evoscene"))}
     for side in ("lerobot_evoscene.envs", "lerobot_evoscene.data"):
         for mod in (n for n in g if n == side or n.startswith(side + ".")):
             assert not reaches(g, mod) & policy, (mod, sorted(reaches(g, mod) & policy))

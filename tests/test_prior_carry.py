@@ -8,7 +8,7 @@ import torch
 from helpers import fixed_noise, make_batch, tiny_config, unroll_window
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
-from lerobot_evoscene.model.prior_carry import PRIOR_CARRY_INIT_KEEP, GatedPriorCarry
+from lerobot_evoscene.memory.prior_carry import PRIOR_CARRY_INIT_KEEP, GatedPriorCarry
 from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
 
 GATED = dict(prior_carry="gated", train_prior_mode="bptt", bptt_chunks=3, n_action_steps=2, chunk_size=4,

@@ -11,7 +11,7 @@ from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
 from lerobot_evoscene.model.inputs import EvoSceneInputError
 from lerobot_evoscene.model.scene_prefix import standardize
 from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
-from lerobot_evoscene.scene_prior_store import STORE_DTYPE, STORE_FILE, ScenePriorStore
+from lerobot_evoscene.memory.scene_prior_store import STORE_DTYPE, STORE_FILE, ScenePriorStore
 
 P = 4  # n_action_steps: the stored prior of frame t serves frame t + P
 

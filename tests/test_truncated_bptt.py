@@ -9,8 +9,8 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
 from lerobot_evoscene.model.inputs import EvoSceneInputError
 from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
-from lerobot_evoscene.scene_prior_store import STORE_FILE
-from lerobot_evoscene.truncated_bptt import split_calls, write_back
+from lerobot_evoscene.memory.scene_prior_store import STORE_FILE
+from lerobot_evoscene.memory.truncated_bptt import split_calls, write_back
 
 P, H, W = 2, 4, 3
 

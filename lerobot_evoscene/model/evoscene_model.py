@@ -23,8 +23,8 @@ from lerobot_evoscene.model.masks import (
     prefix_attention_mask,
     to_additive,
 )
-from lerobot_evoscene.model.prior_carry import GatedPriorCarry
-from lerobot_evoscene.model.scene_to_state import SceneToState
+from lerobot_evoscene.memory.prior_carry import GatedPriorCarry
+from lerobot_evoscene.memory.scene_to_state import SceneToState
 from lerobot_evoscene.model.scene_prefix import ScenePrefix
 from lerobot_evoscene.model.visual_keypoints import VisualKeypoints
 

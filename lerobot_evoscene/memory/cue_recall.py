@@ -1,7 +1,7 @@
 """Cue recall (beyond the paper, privileged): the carried scene restores the keypoint features of a cue it no
 longer sees.
 
-The scene-to-keypoints route (model/scene_to_state.py) adds a map of s_p to the keypoint features inside the
+The scene-to-keypoints route (memory/scene_to_state.py) adds a map of s_p to the keypoint features inside the
 expert's state token, where a checkpoint trained with the cue in view reads it. The paper's losses never say
 what that map should write: the action loss of a decision call reaches it only as a weak, late signal, and 400
 unrolled steps moved it by 0.002 per weight (benchmarks/results/memory/README.md, variant 22). Cue recall gives
@@ -12,7 +12,7 @@ were the cue still there. The loss is
     L_recall = mean over the V·K·F features of (sg(kp_t) + P · flatten(s_p) - kp_t^lit)²,
 
 with sg(kp_t) the call's own keypoints (no gradient: the stem keeps seeing what is there) and kp_t^lit the
-lit recording's, read from a file (supervision/cue_recall_targets.py). Where the cue is in view both agree and the
+lit recording's, read from a file (memory/cue_recall_targets.py). Where the cue is in view both agree and the
 route is trained to add nothing; after it goes out the route must write the cue back, which only a carried
 prior that kept it can do. Like the privileged sim teacher, the target needs the simulator: deployment never
 reads it.
@@ -64,7 +64,7 @@ class CueRecallTargets:
                 f"The cue recall targets at {path} hold cameras {self.camera_keys} with keypoints "
                 f"{tuple(self.keypoints.shape[1:])}; the policy reads {list(image_keys)} with {tuple(feature_shape)} "
                 "(views, keypoints per view, features). Write them again with a checkpoint of this policy's shape: "
-                "python -m lerobot_evoscene.supervision.cue_recall_targets."
+                "python -m lerobot_evoscene.memory.cue_recall_targets."
             )
 
     def lookup(self, index: Tensor) -> Tensor:
@@ -75,7 +75,7 @@ class CueRecallTargets:
             raise EvoSceneConfigError(
                 f"Frames {missing} have no cue recall target ({len(self.index)} frames in the file); the file "
                 "was written for another dataset. Write it for this one: python -m "
-                "lerobot_evoscene.supervision.cue_recall_targets."
+                "lerobot_evoscene.memory.cue_recall_targets."
             )
         return self.keypoints[rows].flatten(1).to(index.device)
 
@@ -91,7 +91,7 @@ def load_for_training(config, dataset_meta, image_keys: list[str], keypoints) ->
         raise EvoSceneConfigError(
             f"`cue_recall_weight`={config.cue_recall_weight} trains against lit keypoint features, but {path} does "
             "not exist. Record the same episodes with the cue kept in view (record_suite --events=show:cue@cue) "
-            "and write them with python -m lerobot_evoscene.supervision.cue_recall_targets --checkpoint CKPT --lit-root "
+            "and write them with python -m lerobot_evoscene.memory.cue_recall_targets --checkpoint CKPT --lit-root "
             "LIT --root DATA, or set cue_recall_weight=0."
         )
     targets = CueRecallTargets.load(path)

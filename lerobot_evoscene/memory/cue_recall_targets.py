@@ -1,9 +1,9 @@
-"""Write cue recall targets (supervision/cue_recall.py): a checkpoint's keypoint features of a lit recording, for
+"""Write cue recall targets (memory/cue_recall.py): a checkpoint's keypoint features of a lit recording, for
 training on the dark recording of the same episodes.
 
     python -m lerobot_evoscene.data.record_suite --root LIT --task remember_side --episodes 200 --randomized \
         --events=show:cue@cue ...                      # the same episodes (same seeds), the cue never hidden
-    python -m lerobot_evoscene.supervision.cue_recall_targets --checkpoint CKPT --lit-root LIT --root DATA
+    python -m lerobot_evoscene.memory.cue_recall_targets --checkpoint CKPT --lit-root LIT --root DATA
 
 Writes ``<DATA>/teachers/cue_recall.safetensors``. The two recordings must be the same episodes frame for frame:
 the suite's experts act on the hidden fact, never on what the cameras show, so keeping the cue in view changes
@@ -27,7 +27,7 @@ from tqdm import tqdm
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
 from lerobot_evoscene.data.episode_events import read_episode_record
 from lerobot_evoscene.data.video import video_backend
-from lerobot_evoscene.supervision.cue_recall import CueRecallTargets, default_targets_path
+from lerobot_evoscene.memory.cue_recall import CueRecallTargets, default_targets_path
 
 logger = logging.getLogger(__name__)
 
