@@ -3,7 +3,7 @@ the untrained policy with lerobot-eval, export a deployment checkpoint, reload i
 
     python -m lerobot_evoscene.tools.demo --out runs/demo [--task push --episodes 60 --steps 1500 ...]
 
-Sizes are parameters: the defaults finish in about 25 minutes on a 2-core CPU; the same command with a
+Sizes are parameters: the defaults finish in 16-22 minutes on a 2-core CPU; the same command with a
 larger dataset, more steps and another preset (`--config`) is a real run.
 """
 
@@ -106,7 +106,7 @@ def parse_args(argv=None):
     p.add_argument("--msaa-samples", type=int, default=0,
                    help="anti-aliasing samples per pixel, for recording and every evaluation alike (0: the demo's "
                         "default, about 2x faster rendering on a CPU than MuJoCo's 4)")
-    p.add_argument("--steps", type=int, default=1000, help="lerobot-train steps")
+    p.add_argument("--steps", type=int, default=1800, help="lerobot-train steps")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--chunk-size", type=int, default=16)
     p.add_argument("--n-action-steps", type=int, default=4, help="executed actions per chunk (re-observation period)")
