@@ -15,6 +15,16 @@ from lerobot_evoscene.envs.tasks import TASK_NAMES  # noqa: E402
 
 
 @pytest.mark.parametrize("task", TASK_NAMES)
+def test_expert_succeeds_on_a_rand_episode(task):
+    """The fast tier's check; the slow one below runs five seeds per task, Clean and Rand."""
+    env = EvoSceneFetchEnv(task, resolution=32, randomized=True)
+    ok, steps = run_expert_episode(env, 100)
+    env.close()
+    assert ok and steps < env._max_episode_steps, f"{task} expert failed on Rand seed 100 after {steps} steps"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", TASK_NAMES)
 def test_expert_succeeds_on_seeded_episodes(task):
     for randomized, seeds in ((False, (0, 1, 2)), (True, (100, 101))):
         env = EvoSceneFetchEnv(task, resolution=32, randomized=randomized)

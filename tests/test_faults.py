@@ -42,15 +42,23 @@ def dataset(tmp_path_factory):
     return root
 
 
+@pytest.fixture(scope="module")
+def two_step_run(dataset, tmp_path_factory):
+    """One 2-step run with a checkpoint at step 2, shared: the resume test continues it, the evaluation test
+    reads its step-2 checkpoint."""
+    out = tmp_path_factory.mktemp("run") / "part"
+    run(train_cmd(dataset, out, 2, 2))
+    return out
+
+
 def train_cmd(dataset, out, steps, save_freq):
     return [BIN / "lerobot-train", f"--config_path={TINY}", "--dataset.repo_id=local/push", f"--dataset.root={dataset}",
             f"--output_dir={out}", f"--steps={steps}", f"--save_freq={save_freq}", *FAST]
 
 
-def test_resume_continues_with_the_same_losses(dataset, tmp_path):
+def test_resume_continues_with_the_same_losses(dataset, two_step_run, tmp_path):
     full = losses(run(train_cmd(dataset, tmp_path / "full", 4, 2)))
-    run(train_cmd(dataset, tmp_path / "part", 2, 2))
-    cfg = tmp_path / "part" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    cfg = two_step_run / "checkpoints" / "000002" / "pretrained_model" / "train_config.json"
     resumed = losses(run([BIN / "lerobot-train", f"--config_path={cfg}", "--resume=true", "--steps=4"]))
     assert set(resumed) >= {3, 4}, resumed
     for step in (3, 4):
@@ -74,13 +82,18 @@ def test_killed_run_leaves_its_last_checkpoint_loadable(dataset, tmp_path):
     assert all(torch.isfinite(p).all() for p in policy.parameters())
 
 
-def test_training_and_deployment_checkpoints_both_evaluate(dataset, tmp_path):
-    run(train_cmd(dataset, tmp_path / "run", 2, 2))
-    ckpt = tmp_path / "run" / "checkpoints" / "last" / "pretrained_model"
+def test_training_and_deployment_checkpoints_both_evaluate(two_step_run, tmp_path):
+    ckpt = two_step_run / "checkpoints" / "000002" / "pretrained_model"
     deploy = export_deployment(ckpt, tmp_path / "deploy")
-    for name, path in (("train", ckpt), ("deploy", deploy)):
+    evals = {}
+    for name, path in (("train", ckpt), ("deploy", deploy)):  # side by side, one core each
         out = tmp_path / f"eval_{name}"
-        run([BIN / "lerobot-eval", f"--policy.path={path}", "--env.type=evoscene_fetch", "--env.task=push",
-             "--env.resolution=64", "--env.episode_length=10", "--eval.n_episodes=1", "--eval.batch_size=1",
-             "--policy.device=cpu", f"--output_dir={out}"])
+        cmd = [BIN / "lerobot-eval", f"--policy.path={path}", "--env.type=evoscene_fetch", "--env.task=push",
+               "--env.resolution=64", "--env.episode_length=10", "--eval.n_episodes=1", "--eval.batch_size=1",
+               "--policy.device=cpu", f"--output_dir={out}"]
+        evals[name] = (out, subprocess.Popen([str(c) for c in cmd], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                             text=True, env={**ENV, "OMP_NUM_THREADS": "1"}))
+    for name, (out, proc) in evals.items():
+        log, _ = proc.communicate(timeout=900)
+        assert proc.returncode == 0, (name, log[-6000:])
         assert (out / "eval_info.json").is_file()

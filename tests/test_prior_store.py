@@ -100,6 +100,7 @@ def _write_in_process(rank: int, world: int, init: str, out: str) -> None:
     dist.destroy_process_group()
 
 
+@pytest.mark.slow  # two processes over gloo
 def test_every_process_keeps_every_write(tmp_path):
     mp.spawn(_write_in_process, args=(2, f"file://{tmp_path}/pg", str(tmp_path)), nprocs=2, join=True)
     s0, s1 = (load_file(str(tmp_path / f"rank{r}.safetensors")) for r in (0, 1))
