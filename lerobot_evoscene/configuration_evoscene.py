@@ -298,7 +298,7 @@ class EvoSceneConfig(PreTrainedConfig):
         self._check_supervision()
 
     def _check_backbone(self) -> None:
-        """The VLM, the from-scratch visual path and the expert."""
+        """The VLM, the from-scratch visual path, the expert and its flow-matching time."""
         for name, allowed in (("backbone", BACKBONE_FAMILIES), ("dtype", DTYPES), ("keypoint_route", KEYPOINT_ROUTES),
                               ("expert_time_conditioning", EXPERT_TIME_CONDITIONINGS),
                               ("time_sampling", TIME_SAMPLINGS)):

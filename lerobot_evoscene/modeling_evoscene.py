@@ -16,20 +16,20 @@ from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
+from lerobot_evoscene.memory.prior_carry import PRIOR_CARRY_INIT_KEEP
+from lerobot_evoscene.memory.scene_prior_store import STORE_FILE, ScenePriorStore
+from lerobot_evoscene.memory.truncated_bptt import split_calls, write_back
 from lerobot_evoscene.model.augmentation import random_shift, shift_offsets
 from lerobot_evoscene.model.evoscene_model import EvoSceneModel
 from lerobot_evoscene.model.flow_matching import interpolate, time_from_uniform, velocity_target
 from lerobot_evoscene.model.inputs import EvoSceneInputError, ModelInputs, parse_batch
 from lerobot_evoscene.model.key_frame_offsets import offsets_ending_at, sampled_offsets
-from lerobot_evoscene.memory.prior_carry import PRIOR_CARRY_INIT_KEEP
 from lerobot_evoscene.model.lingbot_init import LingbotInitReport, init_from_lingbot, lingbot_checkpoint_files
 from lerobot_evoscene.model.scene_prefix import standardize
 from lerobot_evoscene.model.training_noise import SampleNoise
 from lerobot_evoscene.prior_donor import donor_prior, with_donor_view
 from lerobot_evoscene.replanning import MismatchReplanner, prior_mismatch
-from lerobot_evoscene.memory.scene_prior_store import STORE_FILE, ScenePriorStore
 from lerobot_evoscene.scene_state import RecurrentSceneState
-from lerobot_evoscene.memory.truncated_bptt import split_calls, write_back
 import lerobot_evoscene.processor_evoscene  # noqa: F401  registers the tokenizer step for checkpoint reloads
 from lerobot_evoscene.model.tokenizer import (
     BYTE_TOKENIZER_NAME,
