@@ -39,7 +39,7 @@ def build_policy(config_path: str, scene_tokens: bool, device: str, resolution: 
     }
     fields["output_features"] = {"action": PolicyFeature(FeatureType.ACTION, (4,))}
     torch.manual_seed(0)
-    return EvoScenePolicy(EvoSceneConfig(**fields)).to(device).eval()
+    return EvoScenePolicy(EvoSceneConfig.from_fields(**fields)).to(device).eval()
 
 
 def make_obs(policy, b: int, device: str, resolution: int):

@@ -69,7 +69,7 @@ def build(row: str, extra: dict | None = None):
         fields.update(chunk_size=CHUNK, n_action_steps=EXECUTED, input_features=inputs, output_features=outputs)
         if row == "evoscene_no_prefix":
             fields.update(scene_prefix=False, scene_tokens=False, prior_mode="cold")
-        return EvoScenePolicy(EvoSceneConfig(**fields))
+        return EvoScenePolicy(EvoSceneConfig.from_fields(**fields))
     if row == "act":
         from lerobot.policies.act.configuration_act import ACTConfig
         from lerobot.policies.act.modeling_act import ACTPolicy

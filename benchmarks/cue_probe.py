@@ -17,7 +17,7 @@ frozen states of some episodes and read on the others (5 folds over episodes); i
 the majority answer's rate says how much of the cue each state still holds. Nothing is trained in the policy.
 
     python benchmarks/cue_probe.py --checkpoint CKPT --task remember_side --episodes 80 \
-        --seed 5000 --out cue_probe.json [--events "show:cue@cue"] [--policy-arg scene_noise_scale=0]
+        --seed 5000 --out cue_probe.json [--events "show:cue@cue"] [--policy-arg memory.scene_noise_scale=0]
 """
 
 from __future__ import annotations

@@ -107,7 +107,7 @@ class Condition:
 
 def eval_sets(donor_view: str) -> dict[str, dict[str, Condition]]:
     """Every cell runs "base"; `--evals` adds the others (the donor test only on rows that carry the prior)."""
-    donor, replaced = "--policy.prior_source=donor", f"--policy.donor_view={donor_view}"
+    donor, replaced = "--policy.inference.prior_source=donor", f"--policy.inference.donor_view={donor_view}"
     blanked = f"--env.events=drop_view:{donor_view}@0"
     return {
         "base": {"trained": Condition(), "blind": Condition(1.0)},

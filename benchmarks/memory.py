@@ -63,7 +63,7 @@ MODES: dict[str, Mode] = {
     "cold": Mode(("--policy.train_prior_mode=cold",), note="the paper's default: learned first-chunk prior"),
     "warm": Mode(("--policy.train_prior_mode=warm",), note="the deployed path on frame t-P, no gradient"),
     "stored": Mode(("--policy.train_prior_mode=stored",), note="the previous pass's hand-on, no gradient"),
-    "bptt": Mode(("--policy.train_prior_mode=bptt", "--policy.bptt_chunks=3"),
+    "bptt": Mode(("--policy.train_prior_mode=bptt", "--policy.memory.bptt_chunks=3"),
                  note="3 calls unrolled, gradient through a one-step write-back"),
     "bptt_span": Mode(("--policy.train_prior_mode=bptt",), spans_task=True,
                       note="the task's cue-to-decision span of calls unrolled (decision_span), one-step write-back"),
@@ -77,7 +77,7 @@ EVALS: dict[str, tuple[float, tuple[str, ...]]] = {
     "cold_prior": (0.0, ("--policy.prior_mode=cold",)),
     "dropped_after_cue": (0.0, ("--env.events=drop_views@cue",)),
     "blind": (1.0, ()),
-    "donor_prior": (0.0, ("--policy.prior_source=donor",)),
+    "donor_prior": (0.0, ("--policy.inference.prior_source=donor",)),
 }
 # Paired over the same episodes in the report: (name, against)
 PAIRS = (("recurrent", "cold_prior"), ("recurrent", "donor_prior"))
@@ -117,7 +117,7 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
     from lerobot_evoscene.envs.tasks import make_task
 
     mode = MODES[mode_name]
-    train_args = mode.train_args + ((f"--policy.bptt_chunks={decision_span(task)}",) if mode.spans_task else ())
+    train_args = mode.train_args + ((f"--policy.memory.bptt_chunks={decision_span(task)}",) if mode.spans_task else ())
     cell_name = mode_name
     if init_from:
         # A curriculum: this mode's training starts from another mode's trained weights (same task and seed),
@@ -267,7 +267,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--donor-view", default=None, help="also run the donor test with this camera's frame replaced "
                    "by another episode's, and blanked (own and donor prior each)")
     p.add_argument("--eval-arg", action="append", default=[],
-                   help="extra lerobot-eval argument for every evaluation (e.g. --policy.action_noise_scale=0); "
+                   help="extra lerobot-eval argument for every evaluation (e.g. --policy.inference.action_noise_scale=0); "
                         "a cell already evaluated keeps its evaluations, so give another --out")
     evidence.add_budget_args(p, steps=1500)
     a = p.parse_args(argv)

@@ -18,7 +18,7 @@ def add_replay_args(p: argparse.ArgumentParser, episodes: int) -> None:
     p.add_argument("--events", default="", help="the env's event schedule, as --env.events")
     p.add_argument("--msaa-samples", type=int, default=0)
     p.add_argument("--policy-arg", action="append", default=[], metavar="FIELD=VALUE",
-                   help="a policy config override, e.g. prior_mode=cold or scene_noise_scale=0 (repeatable)")
+                   help="a policy config override, e.g. prior_mode=cold or memory.scene_noise_scale=0 (repeatable)")
 
 
 def policy_overrides(items: list[str]) -> dict[str, str]:
@@ -59,14 +59,21 @@ def load_replay(checkpoint: Path, task: str, seed: int, events: str = "", resolu
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import make_pre_post_processors
 
+    from lerobot_evoscene.configuration_evoscene import MOVED_FIELDS
     from lerobot_evoscene.envs.registration import GYM_IDS
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
 
     config = PreTrainedConfig.from_pretrained(checkpoint)
     for field, value in (policy_args or {}).items():
-        if not hasattr(config, field):
+        if field in MOVED_FIELDS:
+            raise SystemExit(f"--policy-arg {field}: the field is {MOVED_FIELDS[field]}.{field} now.")
+        *groups, leaf = field.split(".")
+        owner = config
+        for group in groups:
+            owner = getattr(owner, group, None)
+        if owner is None or not hasattr(owner, leaf):
             raise SystemExit(f"--policy-arg {field}: the checkpoint's config has no such field.")
-        setattr(config, field, _cast_like(getattr(config, field), value))
+        setattr(owner, leaf, _cast_like(getattr(owner, leaf), value))
     policy = EvoScenePolicy.from_pretrained(checkpoint, config=config)
     policy.eval()
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))

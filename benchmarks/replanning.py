@@ -1,4 +1,4 @@
-"""Does early re-planning on prior mismatch help when the scene changes mid-chunk? (`--policy.replan_mismatch`)
+"""Does early re-planning on prior mismatch help when the scene changes mid-chunk? (`--policy.inference.replan_mismatch`)
 
     python benchmarks/replanning.py --checkpoint runs/demo/train/checkpoints/last/pretrained_model \
         --task reach --randomized --out benchmarks/results/replanning
@@ -47,7 +47,7 @@ def calibrate(checkpoint: Path, task: str, randomized: bool, msaa: int, conds: d
     from lerobot_evoscene.tools.diagnostics import policy_step_action
 
     cfg = EvoSceneConfig.from_pretrained(checkpoint)
-    cfg.replan_mismatch = float("inf")
+    cfg.inference.replan_mismatch = float("inf")
     policy = EvoScenePolicy.from_pretrained(checkpoint, config=cfg)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
     out = {}
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> None:
     for name, (dropout, events) in conds.items():
         jobs = {}
         for replan, value in (("off", 0.0), ("on", threshold)):
-            extra = [f"--env.msaa_samples={a.msaa_samples}", f"--policy.replan_mismatch={value}"]
+            extra = [f"--env.msaa_samples={a.msaa_samples}", f"--policy.inference.replan_mismatch={value}"]
             extra += [f"--env.events={events}"] if events else []
             folder = out / name / replan
             jobs[f"{name}/{replan}"] = (evidence.eval_command(s, cell, a.checkpoint.resolve(), folder, dropout,

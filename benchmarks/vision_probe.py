@@ -48,7 +48,7 @@ def make_policy(overrides: dict) -> EvoScenePolicy:
     preset.update(overrides)
     features = {f"observation.images.{v}": PolicyFeature(FeatureType.VISUAL, (3, RES, RES)) for v in VIEWS}
     features["observation.state"] = PolicyFeature(FeatureType.STATE, (STATE_DIM,))
-    cfg = EvoSceneConfig(**{**preset, "loss_hooks": [], "input_features": features,
+    cfg = EvoSceneConfig.from_fields(**{**preset, "loss_hooks": [], "input_features": features,
                             "output_features": {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}})
     return EvoScenePolicy(cfg)
 

@@ -1,7 +1,7 @@
 """Train one suite task with the tiny preset's visual path and evaluate it three ways, with LeRobot's scripts.
 
     python benchmarks/visual_path.py --task reach --randomized --episodes 600 --steps 4000 \
-        --out runs/visual/reach_rand [--policy-arg=--policy.random_shift_px=4 ...] [--eval-episodes 50]
+        --out runs/visual/reach_rand [--policy-arg=--policy.scratch.random_shift_px=4 ...] [--eval-episodes 50]
 
 Stages (each skipped when its output exists, so a stopped run resumes): record expert demonstrations,
 lerobot-train, the scene-sensitivity proxy on every saved checkpoint, then lerobot-eval of the last checkpoint

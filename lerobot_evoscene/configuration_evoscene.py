@@ -5,10 +5,12 @@ Defaults are the tiny CPU preset; `policy_configs/evoscene_paper.json` holds the
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
-from dataclasses import dataclass, field
+import sys
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +64,118 @@ def check_removed_switch(name: str, value) -> None:
         )
     logger.info("config: dropped the removed switch `%s` (at its old default %r)", name, value)
 
+@dataclass
+class ScratchConfig:
+    """The random-init backbone and the from-scratch visual path (`--policy.scratch.*`).
+
+    The vlm_* / vision_* sizes build the VLM when `pretrained_backbone_path` is None (a pretrained backbone
+    brings its own). The keypoints and the shift are for random-init backbones, which cannot localise alone;
+    off by default, the image path is then exactly Qwen2.5-VL's.
+    """
+
+    vlm_hidden_size: int = 128
+    vlm_num_layers: int = 4
+    vlm_num_heads: int = 4
+    vlm_num_kv_heads: int = 2
+    vlm_intermediate_size: int = 256
+    vlm_vocab_size: int = 272
+    # RMSNorm epsilon of the random-init VLM (Qwen2.5-VL-3B: 1e-6). The expert's norms use the same value.
+    vlm_rms_norm_eps: float = 1e-5
+    vision_depth: int = 2
+    vision_hidden_size: int = 64
+    vision_num_heads: int = 2
+    vision_intermediate_size: int = 128
+    # K spatial-softmax keypoints per view from a small conv stem (GroupNorm, coordinate channels) that reads
+    # each camera at its native resolution (model/visual_keypoints.py); 0 = off.
+    keypoints_per_view: int = 0
+    # Where the keypoints go: "prefix" appends K tokens to each view's image tokens (masked as that view's
+    # image tokens everywhere, g_depth included); "state" adds every view's (x, y) to the expert's state token
+    # r_t (its input grows by V*K*2); "both" does both. With a prefix route a view's image segment holds the
+    # merged patches plus K tokens, and g_depth's memory counts them; the template bank and the scene-decoder
+    # queries follow the teacher's patch grid and keep their sizes.
+    keypoint_route: str = "both"
+    keypoint_channels: int = 16  # width of the conv stem
+    # Each keypoint also says how strongly its feature fired (a soft maximum of its logit map), so what is in
+    # view (a lamp's colour) reaches the policy beside where it is; the state route's input then grows by V*K*3.
+    keypoint_presence: bool = False
+    # Training augmentation: shift every view by up to this many pixels (edge-replicated), per sample; 0 = off.
+    random_shift_px: int = 0
+
+
+@dataclass
+class MemoryConfig:
+    """The memory recipe beyond the paper (`--policy.memory.*`; lerobot_evoscene/memory/, docs/usage.md)."""
+
+    # Consecutive control calls one sample of train_prior_mode="bptt" unrolls (memory/truncated_bptt.py).
+    bptt_chunks: int = 3
+    # How the written-back scene becomes the next prior (memory/prior_carry.py): "replace" the paper's
+    # ẑ^(k_K); "gated" a learned update gate between the old prior and ẑ^(k_K).
+    prior_carry: str = "replace"
+    # The corrected scene s_p also enters the expert's state token through a zero-initialised projection, a
+    # direct route to what the prior carries (memory/scene_to_state.py).
+    scene_to_state: bool = False
+    # The same map into the keypoint features of the state token's input, where a checkpoint that reads a cue
+    # from its keypoints' presence already looks; needs keypoints routed to the state.
+    scene_to_keypoints: bool = False
+    # Privileged (memory/cue_recall.py): weight of a loss that trains the scene-to-keypoints route to write
+    # back the keypoint features a counterfactual recording with the cue kept in view shows at the same frame.
+    # 0: off. `cue_recall_targets`: that file; empty, the training dataset's
+    # <root>/teachers/cue_recall.safetensors (lerobot_evoscene.memory.cue_recall_targets writes it).
+    cue_recall_weight: float = 0.0
+    cue_recall_targets: str = ""
+    # Scale of the noise the scene tokens are integrated from wherever a scene is written back as a prior: at
+    # inference, in the warm training prior (the deployed path) and in BPTT's write-back. 1.0 is the paper's
+    # draw. The scene target z_0 = LN(ŝ) is one value per observation, so a draw only adds error to what is
+    # carried: 0 integrates from the noise's mean, a write-back that is a function of the prefix alone
+    # (docs/notebook/memory.md, variant 14). Training's flow-matching noise is not scaled.
+    scene_noise_scale: float = 1.0
+
+
+@dataclass
+class InferenceOptions:
+    """Inference and evaluation-only options (`--policy.inference.*`); none changes training."""
+
+    # Scale of the noise the action chunk is integrated from (a sampling temperature); 1.0 is the paper's
+    # draw. Where the learned chunk distribution has two modes (remember_side's two pads) a draw picks either;
+    # 0 integrates from the noise's mean, one chunk per observation (docs/notebook/memory.md, variant 27).
+    action_noise_scale: float = 1.0
+    # Early re-planning (lerobot_evoscene/replanning.py, beyond the paper): > 0 re-observes at the key frames
+    # inside the executed horizon and drops the queue when the prior mismatch exceeds this value. 0: off.
+    replan_mismatch: float = 0.0
+    # The prior-content test (lerobot_evoscene/prior_donor.py): "donor" starts each row's chunk from another
+    # episode's carried prior; `donor_view` also takes that camera's frame from it. "own": as deployed.
+    prior_source: str = "own"
+    donor_view: str = ""
+
+
+GROUPS = {"scratch": ScratchConfig, "memory": MemoryConfig, "inference": InferenceOptions}
+# A field that moved into a group, by its old top-level name (a config.json written before the groups, or a
+# flat --policy.<name> on the command line): the group it lives in now.
+MOVED_FIELDS: dict[str, str] = {f.name: group for group, cls in GROUPS.items() for f in fields(cls)}
+
+
+
+def migrate_flat_cli_args(args: list[str]) -> list[str]:
+    """Command-line arguments with each `--policy.<name>` of a field that moved into a group rewritten to
+    `--policy.<group>.<name>`, one line on stderr for each; a removed switch stops the command with its commit.
+    LeRobot's commands import the plugin before they parse, so an old command line keeps working. Another
+    `--policy.type` keeps its own fields untouched."""
+    types = [a.split("=", 1)[1] for a in args if a.startswith("--policy.type=")]
+    if types and types[-1] != "evoscene":
+        return list(args)
+    out = []
+    for arg in args:
+        name = arg[len("--policy."):].split("=", 1)[0] if arg.startswith("--policy.") else ""
+        if name in REMOVED_FIELDS:
+            # The parser would stop here too, with "unrecognized arguments"; this says why and what to run.
+            raise SystemExit(f"error: --policy.{name} is a removed switch (last in commit {REMOVED_FIELDS[name][1]}; "
+                             "docs/notebook/ has its results). Drop it, or run that commit to reproduce the variant.")
+        if name in MOVED_FIELDS:
+            new = f"--policy.{MOVED_FIELDS[name]}.{name}"
+            print(f"evoscene: --policy.{name} is {new} now; reading it as that.", file=sys.stderr)
+            arg = new + arg[len("--policy.") + len(name):]
+        out.append(arg)
+    return out
 
 def default_key_frame_offsets(n_action_steps: int, num_key_frames: int) -> list[int]:
     """Evenly spaced offsets ending at the executed step count, so k_K is the next prior's frame.
@@ -109,55 +223,22 @@ class EvoSceneConfig(PreTrainedConfig):
     # suffix (a stateless pi0.5-style baseline: no scene FM, so prior_mode must be "cold").
     scene_tokens: bool = True
     prior_mode: str = "recurrent"  # inference: "recurrent" writes ẑ^(k_K) back; "cold" = prior-off ablation
-    # How the written-back scene becomes the next prior (lerobot_evoscene/memory/prior_carry.py): "replace" the
-    # paper's ẑ^(k_K); "gated" (beyond the paper) a learned update gate between the old prior and ẑ^(k_K).
-    prior_carry: str = "replace"
-    # Beyond the paper (lerobot_evoscene/memory/scene_to_state.py): the corrected scene s_p also enters the
-    # expert's state token through a zero-initialised projection, a direct route to what the prior carries.
-    scene_to_state: bool = False
-    # Beyond the paper (the same module): s_p also enters the keypoint features of the state token's input, where a
-    # checkpoint that reads a cue from its keypoints' presence already looks; needs keypoints routed to the state.
-    scene_to_keypoints: bool = False
-    # Beyond the paper, privileged (lerobot_evoscene/memory/cue_recall.py): weight of a loss that trains the
-    # scene-to-keypoints route to write back the keypoint features a counterfactual recording with the cue kept in
-    # view shows at the same frame. 0: off. `cue_recall_targets`: that file; empty, the training dataset's
-    # <root>/teachers/cue_recall.safetensors (lerobot_evoscene.memory.cue_recall_targets writes it).
-    cue_recall_weight: float = 0.0
-    cue_recall_targets: str = ""
     # training: "cold" learned embeddings; "warm" deployed path on frame t-P; "stored" the scene frame t-P handed
     # on in the previous pass over the data (lerobot_evoscene/memory/scene_prior_store.py); "bptt" unrolls
     # `bptt_chunks` consecutive control calls with the gradient through each written-back prior
     # (lerobot_evoscene/memory/truncated_bptt.py).
     train_prior_mode: str = "cold"
-    bptt_chunks: int = 3
-    # Early re-planning (lerobot_evoscene/replanning.py, beyond the paper): > 0 re-observes at the key frames inside
-    # the executed horizon and drops the queue when the prior mismatch exceeds this value. 0: off.
-    replan_mismatch: float = 0.0
-    # The prior-content test (lerobot_evoscene/prior_donor.py, evaluation only): "donor" starts each row's chunk from
-    # another episode's carried prior; `donor_view` also takes that camera's frame from it. "own": as deployed.
-    prior_source: str = "own"
-    donor_view: str = ""
+    memory: MemoryConfig = field(default_factory=MemoryConfig)
+    inference: InferenceOptions = field(default_factory=InferenceOptions)
     # Real-time chunking guidance (LeRobot's RTCConfig); lerobot-rollout's RTC engine sets it. None: off.
     rtc_config: RTCConfig | None = None
 
     # --- backbone (VLM) -----------------------------------------------------------------------------
     backbone: str = "qwen2_5_vl"
     # Local folder or repo id of pretrained weights (e.g. Qwen/Qwen2.5-VL-3B-Instruct); None -> random init
-    # from the vlm_* / vision_* sizes below.
+    # sized by `scratch`.
     pretrained_backbone_path: str | None = None
-    vlm_hidden_size: int = 128
-    vlm_num_layers: int = 4
-    vlm_num_heads: int = 4
-    vlm_num_kv_heads: int = 2
-    vlm_intermediate_size: int = 256
-    vlm_vocab_size: int = 272
-    # RMSNorm epsilon of the random-init VLM (a pretrained backbone brings its own; Qwen2.5-VL-3B: 1e-6). The
-    # expert's norms use the same value.
-    vlm_rms_norm_eps: float = 1e-5
-    vision_depth: int = 2
-    vision_hidden_size: int = 64
-    vision_num_heads: int = 2
-    vision_intermediate_size: int = 128
+    scratch: ScratchConfig = field(default_factory=ScratchConfig)
     freeze_vision_encoder: bool = False
     # RoPE base of the VLM prefix and the action expert; 0 -> the backbone's own (Qwen2.5-VL-3B: 1e6, the
     # random-init VLM: 1e4). LingBot-VLA rotates both with base 1e4 whatever the Qwen config says.
@@ -175,25 +256,6 @@ class EvoSceneConfig(PreTrainedConfig):
     # state; LingBot-VLA's padded action inputs carried noise, which this policy's narrower input has not.
     lingbot_slice_robot_dims: bool = False
 
-    # --- from-scratch visual path (model/visual_keypoints.py; off by default: the image path is then exactly
-    # Qwen2.5-VL's) ---------------------------------------------------------------------------------
-    # K spatial-softmax keypoints per view from a small conv stem (GroupNorm, coordinate channels) that reads
-    # each camera at its native resolution; 0 = off. For random-init backbones, which cannot localise alone.
-    keypoints_per_view: int = 0
-    # Where the keypoints go: "prefix" appends K tokens to each view's image tokens (masked as that view's
-    # image tokens everywhere, g_depth included); "state" adds every view's (x, y) to the expert's state token
-    # r_t (its input grows by V*K*2); "both" does both. With a prefix route a view's image segment holds the
-    # merged patches plus K tokens, and g_depth's memory counts them; the template bank and the scene-decoder
-    # queries follow the teacher's patch grid and keep their sizes.
-    keypoint_route: str = "both"
-    keypoint_channels: int = 16  # width of the conv stem
-    # Each keypoint also says how strongly its feature fired (a soft maximum of its logit map), so what is in
-    # view (a lamp's colour) reaches the policy beside where it is; the state route's input then grows by
-    # V*K*3. See model/visual_keypoints.py.
-    keypoint_presence: bool = False
-    # Training augmentation: shift every view by up to this many pixels (edge-replicated), per sample; 0 = off.
-    random_shift_px: int = 0
-
     # --- action expert ------------------------------------------------------------------------------
     expert_width: int = 64
     expert_depth: int = 0  # 0 -> as deep as the VLM (layer-wise attention to the prefix cache)
@@ -209,19 +271,6 @@ class EvoSceneConfig(PreTrainedConfig):
 
     # --- flow matching ------------------------------------------------------------------------------
     num_inference_steps: int = 10  # Euler steps
-    # Scale of the noise the scene tokens are integrated from wherever a scene is written back as a prior: at
-    # inference, in the warm training prior (the deployed path) and in BPTT's write-back. 1.0 is the paper's
-    # draw. The scene target z_0 = LN(ŝ) is one value per observation, not a distribution, so a draw only
-    # adds error to what is carried: 0 integrates from the noise's mean, a write-back that is a function of
-    # the prefix alone (benchmarks/results/memory/README.md, variant 14). Training's flow-matching noise and
-    # the actions' noise are not scaled.
-    scene_noise_scale: float = 1.0
-    # Scale of the noise the action chunk is integrated from at inference (a sampling temperature). 1.0 is
-    # the paper's draw. Where the learned chunk distribution has two modes (remember_side's two pads), a draw
-    # picks either, so a policy that favours the cued pad still goes to the other in some episodes; 0
-    # integrates from the noise's mean, one chunk per observation (benchmarks/results/memory/README.md,
-    # variant 27). Training's noise is not scaled.
-    action_noise_scale: float = 1.0
     time_sampling: str = "uniform"  # the paper samples τ ~ U[0,1]; "beta" is the pi0.5 recipe
     min_period: float = 4e-3
     max_period: float = 4.0
@@ -258,14 +307,15 @@ class EvoSceneConfig(PreTrainedConfig):
     optimizer_weight_decay: float = 1e-2
     optimizer_grad_clip_norm: float = 1.0
 
-    # --- removed switches: load-only, never on the command line or in a saved config.json -------------
-    # A config.json written before their removal has them; draccus refuses unknown keys, so they stay declared,
-    # init=False, and __setattr__ checks what a file sets (check_removed_switch) instead of keeping it.
-    carry_lr_scale: Any = field(default=None, init=False, repr=False)
-    bptt_decision_weight: Any = field(default=None, init=False, repr=False)
-    write_back_steps: Any = field(default=None, init=False, repr=False)
-    bptt_write_back: Any = field(default=None, init=False, repr=False)
-    prior_carry_init_keep: Any = field(default=None, init=False, repr=False)
+    # --- load-only keys: no constructor or command-line option, never in a saved config.json ----------
+    # A config.json written before a switch was removed, or before the groups above, has top-level keys this
+    # version does not offer. draccus refuses unknown keys, so each is declared init=False (draccus sets such
+    # fields after construction) and __setattr__ maps what a file sets: a removed switch is checked
+    # (check_removed_switch), a moved field goes into its group. Nothing is kept under the old name.
+    for _name in (*REMOVED_FIELDS, *MOVED_FIELDS):
+        __annotations__[_name] = "Any"
+        locals()[_name] = field(default=None, init=False, repr=False)
+    del _name
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
@@ -275,21 +325,58 @@ class EvoSceneConfig(PreTrainedConfig):
         }
     )
 
+    @classmethod
+    def from_fields(cls, **fields) -> EvoSceneConfig:
+        """A config from a preset's `policy` block or keyword arguments, for scripts and tests: a group given as a
+        dict (`scratch={...}`) overrides that group's defaults, a group's field named flat
+        (`keypoints_per_view=16`) goes into its group, and a `type` key is ignored."""
+        fields.pop("type", None)
+        groups = {}
+        for g in GROUPS:
+            given = fields.pop(g, None) or {}
+            groups[g] = dict(given if isinstance(given, dict) else dataclasses.asdict(given))
+        for name in [n for n in fields if n in MOVED_FIELDS]:
+            groups[MOVED_FIELDS[name]][name] = fields.pop(name)
+        return cls(**fields, **{g: GROUPS[g](**v) for g, v in groups.items()})
+
     def __setattr__(self, name: str, value) -> None:
         if name in REMOVED_FIELDS:
             check_removed_switch(name, value)
-            value = None  # nothing of a removed switch is kept
+            value = None
+        elif name in MOVED_FIELDS:
+            if value is not None:
+                self._move_into_group(name, value)
+            value = None
         super().__setattr__(name, value)
+
+    def _move_into_group(self, name: str, value) -> None:
+        group_name = MOVED_FIELDS[name]
+        group = getattr(self, group_name)
+        # The group is built before load-only keys are set: a value away from its default there came from the
+        # command line, which wins over the file.
+        if getattr(group, name) == getattr(GROUPS[group_name](), name):
+            setattr(group, name, value)
+        if not getattr(self, "_logged_move", False):
+            object.__setattr__(self, "_logged_move", True)
+            logger.info("config: read a file written before the option groups; its top-level %s keys now live "
+                        "under scratch, memory and inference (e.g. `%s` is `%s.%s`)",
+                        "vlm_*/keypoint/memory/noise", name, group_name, name)
 
     def _save_pretrained(self, save_directory: Path) -> None:
         super()._save_pretrained(save_directory)
         path = Path(save_directory) / "config.json"
         saved = json.loads(path.read_text())
-        path.write_text(json.dumps({k: v for k, v in saved.items() if k not in REMOVED_FIELDS}, indent=4))
+        load_only = {*REMOVED_FIELDS, *MOVED_FIELDS}
+        path.write_text(json.dumps({k: v for k, v in saved.items() if k not in load_only}, indent=4))
 
     def __post_init__(self):
         super().__post_init__()
-        # One check per group; each names the field and the fix.
+        self.check()
+
+    def check(self) -> None:
+        """Every field against the others, one check per group; each names the field and the fix. Runs on
+        construction and again when a policy is built (validate_features), after a file's load-only keys moved
+        into their groups."""
         self._check_backbone()
         self._check_horizon()
         self._check_scene_state()
@@ -299,30 +386,32 @@ class EvoSceneConfig(PreTrainedConfig):
 
     def _check_backbone(self) -> None:
         """The VLM, the from-scratch visual path, the expert and its flow-matching time."""
-        for name, allowed in (("backbone", BACKBONE_FAMILIES), ("dtype", DTYPES), ("keypoint_route", KEYPOINT_ROUTES),
+        for name, allowed in (("backbone", BACKBONE_FAMILIES), ("dtype", DTYPES),
+                              ("scratch.keypoint_route", KEYPOINT_ROUTES),
                               ("expert_time_conditioning", EXPERT_TIME_CONDITIONINGS),
                               ("time_sampling", TIME_SAMPLINGS)):
             self._check_choice(name, allowed)
         if self.rope_theta < 0:
             raise EvoSceneConfigError(f"`rope_theta` must be >= 0 (0 = the backbone's own), got {self.rope_theta}.")
         self._check_lingbot_init()
-        for name in ("keypoints_per_view", "random_shift_px"):
-            if getattr(self, name) < 0:
-                raise EvoSceneConfigError(f"`{name}` must be >= 0 (0 = off), got {getattr(self, name)}.")
-        if self.keypoint_channels <= 0:
-            raise EvoSceneConfigError(f"`keypoint_channels` must be positive, got {self.keypoint_channels}.")
-        if self.vlm_hidden_size % self.vlm_num_heads or self.vlm_num_heads % self.vlm_num_kv_heads:
+        for name in ("scratch.keypoints_per_view", "scratch.random_shift_px"):
+            if self._value(name) < 0:
+                raise EvoSceneConfigError(f"`{name}` must be >= 0 (0 = off), got {self._value(name)}.")
+        sc = self.scratch
+        if sc.keypoint_channels <= 0:
+            raise EvoSceneConfigError(f"`scratch.keypoint_channels` must be positive, got {sc.keypoint_channels}.")
+        if sc.vlm_hidden_size % sc.vlm_num_heads or sc.vlm_num_heads % sc.vlm_num_kv_heads:
             raise EvoSceneConfigError(
-                "`vlm_hidden_size` must be divisible by `vlm_num_heads`, and `vlm_num_heads` by "
-                f"`vlm_num_kv_heads` (got {self.vlm_hidden_size}, {self.vlm_num_heads}, {self.vlm_num_kv_heads})."
+                "`scratch.vlm_hidden_size` must be divisible by `scratch.vlm_num_heads`, and that by "
+                f"`scratch.vlm_num_kv_heads` (got {sc.vlm_hidden_size}, {sc.vlm_num_heads}, {sc.vlm_num_kv_heads})."
             )
 
     def _check_horizon(self) -> None:
         """Sizes, the chunk and its key frames."""
         for name in ("chunk_size", "n_action_steps", "num_key_frames", "n_obs_slots", "n_prior_slots",
                      "num_inference_steps", "tokenizer_max_length", "expert_width"):
-            if getattr(self, name) <= 0:
-                raise EvoSceneConfigError(f"`{name}` must be positive, got {getattr(self, name)}.")
+            if self._value(name) <= 0:
+                raise EvoSceneConfigError(f"`{name}` must be positive, got {self._value(name)}.")
         if self.n_obs_steps != 1:
             raise EvoSceneConfigError(
                 f"`n_obs_steps` must be 1 (got {self.n_obs_steps}): EvoScene carries history in its recurrent "
@@ -374,10 +463,11 @@ class EvoSceneConfig(PreTrainedConfig):
     def _check_memory(self) -> None:
         """Carrying the scene in training and the routes beyond the paper (docs/usage.md, memory tasks)."""
         self._check_choice("train_prior_mode", TRAIN_PRIOR_MODES)
-        self._check_choice("prior_carry", PRIOR_CARRIES)
-        if self.bptt_chunks < 2:
+        self._check_choice("memory.prior_carry", PRIOR_CARRIES)
+        m = self.memory
+        if m.bptt_chunks < 2:
             raise EvoSceneConfigError(
-                f"`bptt_chunks` must be >= 2 (got {self.bptt_chunks}): an unroll of one control call has no "
+                f"`memory.bptt_chunks` must be >= 2 (got {m.bptt_chunks}): an unroll of one control call has no "
                 "written-back prior to differentiate through. Memory tasks need >= 3 (cue, delay, decision)."
             )
         if not self.scene_tokens and self.train_prior_mode != "cold":
@@ -385,81 +475,84 @@ class EvoSceneConfig(PreTrainedConfig):
                 f"`train_prior_mode`={self.train_prior_mode!r} carries the co-denoised scene tokens into the next "
                 "chunk, but `scene_tokens`=false has none; set train_prior_mode=\"cold\" with it."
             )
-        if not self.scene_tokens and self.prior_carry != "replace":
+        if not self.scene_tokens and m.prior_carry != "replace":
             raise EvoSceneConfigError(
-                f"`prior_carry`={self.prior_carry!r} gates the written-back scene into the next prior, but "
-                "`scene_tokens`=false writes none back; set prior_carry=\"replace\" with it."
+                f"`memory.prior_carry`={m.prior_carry!r} gates the written-back scene into the next prior, but "
+                "`scene_tokens`=false writes none back; set memory.prior_carry=\"replace\" with it."
             )
-        if self.scene_to_state and not self.scene_prefix:
+        if m.scene_to_state and not self.scene_prefix:
             raise EvoSceneConfigError(
-                "`scene_to_state`=true reads the prior slots' corrected scene s_p into the expert's state token, "
-                "but `scene_prefix`=false builds no prior slots; set scene_to_state=false with it."
+                "`memory.scene_to_state`=true reads the prior slots' corrected scene s_p into the expert's state "
+                "token, but `scene_prefix`=false builds no prior slots; set memory.scene_to_state=false with it."
             )
-        if self.scene_to_keypoints and not (self.scene_prefix and self.keypoints_in_state):
+        if m.scene_to_keypoints and not (self.scene_prefix and self.keypoints_in_state):
             raise EvoSceneConfigError(
-                "`scene_to_keypoints`=true adds the prior slots' corrected scene s_p to the keypoint features of "
-                "the expert's state token, so it needs prior slots (scene_prefix=true) and keypoints routed to the "
-                f"state (keypoints_per_view > 0, keypoint_route \"state\" or \"both\"); got scene_prefix="
-                f"{self.scene_prefix}, keypoints_per_view={self.keypoints_per_view}, "
-                f"keypoint_route={self.keypoint_route!r}. Set those, or scene_to_keypoints=false."
+                "`memory.scene_to_keypoints`=true adds the prior slots' corrected scene s_p to the keypoint "
+                "features of the expert's state token, so it needs prior slots (scene_prefix=true) and keypoints "
+                "routed to the state (scratch.keypoints_per_view > 0, scratch.keypoint_route \"state\" or "
+                f"\"both\"); got scene_prefix={self.scene_prefix}, scratch.keypoints_per_view="
+                f"{self.scratch.keypoints_per_view}, scratch.keypoint_route={self.scratch.keypoint_route!r}. Set "
+                "those, or memory.scene_to_keypoints=false."
             )
-        if not self.cue_recall_weight >= 0.0:
+        if not m.cue_recall_weight >= 0.0:
             raise EvoSceneConfigError(
-                f"`cue_recall_weight` must be >= 0 (got {self.cue_recall_weight}); 0 turns cue recall off."
+                f"`memory.cue_recall_weight` must be >= 0 (got {m.cue_recall_weight}); 0 turns cue recall off."
             )
-        if self.cue_recall_weight and not self.scene_to_keypoints:
+        if m.cue_recall_weight and not m.scene_to_keypoints:
             raise EvoSceneConfigError(
-                f"`cue_recall_weight`={self.cue_recall_weight} trains the scene-to-keypoints route, but "
-                "scene_to_keypoints=false builds none; set scene_to_keypoints=true (with keypoints in the state) "
-                "or cue_recall_weight=0."
+                f"`memory.cue_recall_weight`={m.cue_recall_weight} trains the scene-to-keypoints route, but "
+                "memory.scene_to_keypoints=false builds none; set memory.scene_to_keypoints=true (with keypoints "
+                "in the state) or memory.cue_recall_weight=0."
             )
-        if self.prior_carry == "gated" and self.train_prior_mode not in ("warm", "bptt"):
+        if m.prior_carry == "gated" and self.train_prior_mode not in ("warm", "bptt"):
             raise EvoSceneConfigError(
-                f"`prior_carry`=\"gated\" learns its gate from a loss on a carried prior, which "
+                f"`memory.prior_carry`=\"gated\" learns its gate from a loss on a carried prior, which "
                 f"train_prior_mode={self.train_prior_mode!r} never differentiates; the gate would stay at its "
                 "initial value. Train it with train_prior_mode=\"bptt\" or \"warm\"."
             )
+        if m.scene_noise_scale < 0:
+            raise EvoSceneConfigError(f"`memory.scene_noise_scale` must be >= 0 (1.0: the paper's draw; 0: the "
+                                      f"noise's mean), got {m.scene_noise_scale}.")
 
     def _check_inference_options(self) -> None:
-        """Evaluation and inference options: the donor test, noise scales, early re-planning."""
-        self._check_choice("prior_source", PRIOR_SOURCES)
-        if self.prior_source == "donor" and self.prior_mode != "recurrent":
+        """Inference and evaluation options: the donor test, the action noise, early re-planning."""
+        self._check_choice("inference.prior_source", PRIOR_SOURCES)
+        inf = self.inference
+        if inf.prior_source == "donor" and self.prior_mode != "recurrent":
             raise EvoSceneConfigError(
-                "`prior_source`=\"donor\" swaps the carried prior between episodes, but `prior_mode`="
+                "`inference.prior_source`=\"donor\" swaps the carried prior between episodes, but `prior_mode`="
                 f"{self.prior_mode!r} carries none; set prior_mode=\"recurrent\" with it."
             )
-        if self.replan_mismatch < 0:
+        if inf.replan_mismatch < 0:
             raise EvoSceneConfigError(
-                f"`replan_mismatch` must be >= 0 (0 = off), got {self.replan_mismatch}; the prior mismatch is a mean "
-                "squared distance (0 = the observation agreed with the prediction, about 2 = unrelated scenes)."
+                f"`inference.replan_mismatch` must be >= 0 (0 = off), got {inf.replan_mismatch}; the prior mismatch "
+                "is a mean squared distance (0 = the observation agreed with the prediction, about 2 = unrelated "
+                "scenes)."
             )
-        if self.action_noise_scale < 0:
-            raise EvoSceneConfigError(f"`action_noise_scale` must be >= 0 (1.0: the paper's draw; 0: the noise's "
-                                      f"mean), got {self.action_noise_scale}.")
-        if self.scene_noise_scale < 0:
-            raise EvoSceneConfigError(f"`scene_noise_scale` must be >= 0 (1.0: the paper's draw; 0: the noise's "
-                                      f"mean), got {self.scene_noise_scale}.")
+        if inf.action_noise_scale < 0:
+            raise EvoSceneConfigError(f"`inference.action_noise_scale` must be >= 0 (1.0: the paper's draw; 0: "
+                                      f"the noise's mean), got {inf.action_noise_scale}.")
 
     def _check_supervision(self) -> None:
         """Training-only heads, their weights and their teacher."""
         for w in ("lambda_geo", "lambda_rep", "lambda_pred", "lambda_scene_fm"):
-            if getattr(self, w) < 0:
-                raise EvoSceneConfigError(f"`{w}` must be >= 0, got {getattr(self, w)}.")
+            if self._value(w) < 0:
+                raise EvoSceneConfigError(f"`{w}` must be >= 0, got {self._value(w)}.")
         if len(set(self.loss_hooks)) != len(self.loss_hooks):
             raise EvoSceneConfigError(f"`loss_hooks` {self.loss_hooks} names a hook twice; list each hook once.")
         if not self.teacher:
             raise EvoSceneConfigError("`teacher` is empty; use 'sim_geometry' or 'hf_depth'.")
         for name in ("template_bank_size", "scene_decoder_tokens"):
-            n = getattr(self, name)
+            n = self._value(name)
             if n < 0 or math.isqrt(n) ** 2 != n:
                 raise EvoSceneConfigError(
                     f"`{name}` must be a perfect square (a square patch grid, e.g. 256 = 16x16) or 0 for the "
                     f"policy's own patch grid; got {n}."
                 )
         for name in ("aux_num_heads", "decoder_depth", "predictor_depth"):
-            if getattr(self, name) <= 0:
-                raise EvoSceneConfigError(f"`{name}` must be positive, got {getattr(self, name)}.")
-        aux_width = self.aux_width or self.vlm_hidden_size // 2
+            if self._value(name) <= 0:
+                raise EvoSceneConfigError(f"`{name}` must be positive, got {self._value(name)}.")
+        aux_width = self.aux_width or self.scratch.vlm_hidden_size // 2
         if self.aux_width < 0 or aux_width % self.aux_num_heads:
             raise EvoSceneConfigError(
                 f"`aux_width` ({self.aux_width}, 0 = half the VLM width) must be >= 0 and give a width divisible "
@@ -522,20 +615,27 @@ class EvoSceneConfig(PreTrainedConfig):
             )
         if self.keypoints_in_state:
             raise EvoSceneConfigError(
-                f"`keypoint_route`={self.keypoint_route!r} widens the state token's input beyond the robot state, "
-                "which LingBot-VLA's state projection does not read; use keypoint_route=\"prefix\" or "
-                "keypoints_per_view=0 with `pretrained_lingbot_path`."
+                f"`scratch.keypoint_route`={self.scratch.keypoint_route!r} widens the state token's input beyond the "
+                "robot state, which LingBot-VLA's state projection does not read; use scratch.keypoint_route="
+                "\"prefix\" or scratch.keypoints_per_view=0 with `pretrained_lingbot_path`."
             )
 
+    def _value(self, name: str):
+        """A field by its dotted name, as on the command line (`memory.prior_carry`)."""
+        value = self
+        for part in name.split("."):
+            value = getattr(value, part)
+        return value
+
     def _check_choice(self, name: str, allowed: tuple[str, ...]) -> None:
-        value = getattr(self, name)
+        value = self._value(name)
         if value not in allowed:
             raise EvoSceneConfigError(f"`{name}`={value!r} is not supported; choose one of {list(allowed)}.")
 
     @property
     def keypoints_in_state(self) -> bool:
         """Keypoints are built and widen the expert's state token input (model/visual_keypoints.py's to_state)."""
-        return bool(self.keypoints_per_view) and self.keypoint_route in ("state", "both")
+        return bool(self.scratch.keypoints_per_view) and self.scratch.keypoint_route in ("state", "both")
 
     # --- LeRobot hooks ------------------------------------------------------------------------------
     @property
@@ -548,13 +648,13 @@ class EvoSceneConfig(PreTrainedConfig):
         if self.train_prior_mode == "warm":
             return [-self.warm_prior_period, 0]
         if self.train_prior_mode == "bptt":  # the unroll's control calls: frames t, t+P, ..., t+(W-1)P
-            return [i * self.warm_prior_period for i in range(self.bptt_chunks)]
+            return [i * self.warm_prior_period for i in range(self.memory.bptt_chunks)]
         return None
 
     @property
     def action_delta_indices(self) -> list[int]:
         if self.train_prior_mode == "bptt":  # every chunk of the unroll cuts its own chunk_size actions
-            return list(range((self.bptt_chunks - 1) * self.warm_prior_period + self.chunk_size))
+            return list(range((self.memory.bptt_chunks - 1) * self.warm_prior_period + self.chunk_size))
         return list(range(self.chunk_size))
 
     @property
@@ -571,6 +671,7 @@ class EvoSceneConfig(PreTrainedConfig):
         return keys
 
     def validate_features(self) -> None:
+        self.check()
         available = [k for k, ft in self.input_features.items() if ft.type is FeatureType.VISUAL]
         if not available:
             raise EvoSceneConfigError(
@@ -583,9 +684,10 @@ class EvoSceneConfig(PreTrainedConfig):
                 f"`views` asks for cameras {missing} that the dataset/env does not provide; available cameras: "
                 f"{available}. Fix --policy.views or rename the dataset keys with --rename_map."
             )
-        if self.donor_view and not any(k.endswith(f".{self.donor_view}") for k in self.image_keys):
+        donor_view = self.inference.donor_view
+        if donor_view and not any(k.endswith(f".{donor_view}") for k in self.image_keys):
             raise EvoSceneConfigError(
-                f"`donor_view`={self.donor_view!r} names no camera of this policy; its cameras are {self.image_keys} "
+                f"`inference.donor_view`={donor_view!r} names no camera of this policy; its cameras are {self.image_keys} "
                 "(give the last part, e.g. head)."
             )
         if self.robot_state_feature is None:

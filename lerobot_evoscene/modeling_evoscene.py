@@ -45,12 +45,12 @@ TRAINING_ONLY_PREFIXES = ("loss_hooks.",)
 # Modules beyond the paper whose initialisation is fixed, not random (memory/prior_carry.py, memory/scene_to_state.py):
 # a checkpoint saved without one loads with it at that initialisation, for fine-tuning, and says so.
 FIXED_INIT_MODULES = {
-    "model.prior_carry.": "The gated prior carry is not in the checkpoint (trained with prior_carry=\"replace\"); "
+    "model.prior_carry.": "The gated prior carry is not in the checkpoint (trained with memory.prior_carry=\"replace\"); "
                           "it starts at its fixed initialisation, g = {keep:g}.",
-    "model.scene_to_state.": "The scene-to-state route is not in the checkpoint (trained with scene_to_state=false); "
+    "model.scene_to_state.": "The scene-to-state route is not in the checkpoint (trained with memory.scene_to_state=false); "
                              "it starts at zero, so the policy acts as that checkpoint did until it is trained.",
     "model.scene_to_keypoints.": "The scene-to-keypoints route is not in the checkpoint (trained with "
-                                 "scene_to_keypoints=false); it starts at zero, so the policy acts as that "
+                                 "memory.scene_to_keypoints=false); it starts at zero, so the policy acts as that "
                                  "checkpoint did until it is trained.",
 }
 FIXED_INIT_PREFIXES = tuple(FIXED_INIT_MODULES)
@@ -84,9 +84,9 @@ class EvoScenePolicy(PreTrainedPolicy):
         lingbot_files = (lingbot_checkpoint_files(config.pretrained_lingbot_path)
                          if config.pretrained_lingbot_path and not _RELOADING_CHECKPOINT.get() else None)
         if (resolve_tokenizer_name(config.tokenizer_name, config.pretrained_backbone_path) == BYTE_TOKENIZER_NAME
-                and config.pretrained_backbone_path is None and config.vlm_vocab_size < byte_tokenizer_vocab_size()):
+                and config.pretrained_backbone_path is None and config.scratch.vlm_vocab_size < byte_tokenizer_vocab_size()):
             raise EvoSceneConfigError(
-                f"`vlm_vocab_size` ({config.vlm_vocab_size}) is smaller than the byte-level tokenizer's "
+                f"`scratch.vlm_vocab_size` ({config.scratch.vlm_vocab_size}) is smaller than the byte-level tokenizer's "
                 f"vocabulary ({byte_tokenizer_vocab_size()}); raise it."
             )
         self.model = EvoSceneModel(config, self.state_dim, self.action_dim, num_views=len(self.image_keys),
@@ -100,12 +100,12 @@ class EvoScenePolicy(PreTrainedPolicy):
         self._train_noise = SampleNoise(torch.initial_seed())
         self._prior_store = ScenePriorStore()
         self._cue_recall = None
-        if config.cue_recall_weight:
+        if config.memory.cue_recall_weight:
             from lerobot_evoscene.memory.cue_recall import load_for_training
 
             self._cue_recall = load_for_training(config, dataset_meta, self.image_keys, self.model.keypoints)
         self._scene_state = RecurrentSceneState(config.key_frame_offsets, config.chunk_size, config.n_action_steps)
-        self._replanner = MismatchReplanner(config.replan_mismatch, config.key_frame_offsets, config.n_action_steps)
+        self._replanner = MismatchReplanner(config.inference.replan_mismatch, config.key_frame_offsets, config.n_action_steps)
         self.init_rtc_processor()
         self.reset()
 
@@ -162,7 +162,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         cfg = self.config
         a = torch.randn(b, cfg.chunk_size, self.action_dim, device=device)
         z = torch.randn(b, self.model.num_scene_frames, cfg.n_prior_slots, self.model.hidden_size, device=device)
-        return a * cfg.action_noise_scale, z * cfg.scene_noise_scale
+        return a * cfg.inference.action_noise_scale, z * cfg.memory.scene_noise_scale
 
     def reseed_training_noise(self, seed: int) -> None:
         """Restart the stream of training τ and noises (tests, reproducible experiments)."""
@@ -189,9 +189,9 @@ class EvoScenePolicy(PreTrainedPolicy):
 
     def _write_back_noise(self, batch: dict, b: int, device) -> tuple[Tensor, Tensor]:
         """The training noises a written-back scene is integrated from (warm prior, BPTT): the sample's action
-        and scene noise, the scene's scaled by scene_noise_scale as at inference."""
+        and scene noise, the scene's scaled by memory.scene_noise_scale as at inference."""
         _, a_noise, z_noise, _, _ = self._draw_training_noise(batch, b, device, self.model.num_scene_frames)
-        return a_noise, z_noise * self.config.scene_noise_scale
+        return a_noise, z_noise * self.config.memory.scene_noise_scale
 
     def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False,
                 action_guidance=None, with_prefix: bool = False, prefix=None):
@@ -248,11 +248,11 @@ class EvoScenePolicy(PreTrainedPolicy):
         recurrent = self.config.prior_mode == "recurrent"
         prior = ticket.prior if recurrent and ticket.prior is not None else \
             self.model.first_chunk_prior(inp.batch_size)
-        if self.config.donor_view:
+        if self.config.inference.donor_view:
             # A copy, so the caller's parsed inputs keep the true views.
-            inp = dataclasses.replace(inp, images=with_donor_view(inp.images, self.image_keys, self.config.donor_view))
+            inp = dataclasses.replace(inp, images=with_donor_view(inp.images, self.image_keys, self.config.inference.donor_view))
             checked_prefix = None  # the check saw the true views
-        if self.config.prior_source == "donor" and ticket.prior is not None:
+        if self.config.inference.prior_source == "donor" and ticket.prior is not None:
             prior = donor_prior(prior)
             checked_prefix = None  # and the own prior
         noise = noise if noise is not None else self._noise(inp.batch_size, inp.state.device)
@@ -302,7 +302,7 @@ class EvoScenePolicy(PreTrainedPolicy):
 
     def _check_observation(self, inp: ModelInputs):
         """Early re-planning's check (lerobot_evoscene/replanning.py): the observation corrects the scene the
-        running chunk predicted for this step. When it moved it past `replan_mismatch`, the prefix it encoded
+        running chunk predicted for this step. When it moved it past `inference.replan_mismatch`, the prefix it encoded
         (the new chunk's own, since that chunk starts from this predicted scene); else None."""
         if self.config.prior_mode != "recurrent":
             return None
@@ -407,7 +407,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         write-back that keeps its graph starts from it) and the scene target z_0 (B, K, N_prior, D)."""
         cfg = self.config
         b, device = inp.batch_size, inp.state.device
-        pad = cfg.random_shift_px
+        pad = cfg.scratch.random_shift_px
         sampled = cfg.key_frame_sampling == "sampled"
         u, a_noise, z_noise, shift, offsets = self._draw_training_noise(
             batch, b, device, self.model.num_scene_frames, shift_views=len(inp.images) if pad else 0,
@@ -457,17 +457,17 @@ class EvoScenePolicy(PreTrainedPolicy):
                 term = hook(ctx)
                 per_sample = per_sample + hook.weight * (term if term.ndim else term.expand(b))
                 logs[name] = term.mean().item()
-        if cfg.cue_recall_weight and self.training:
+        if cfg.memory.cue_recall_weight and self.training:
             from lerobot_evoscene.memory.cue_recall import cue_recall_loss
 
             if self._cue_recall is None:
                 raise EvoSceneInputError(
-                    f"`cue_recall_weight`={cfg.cue_recall_weight} trains against the dataset's lit keypoint "
+                    f"`memory.cue_recall_weight`={cfg.memory.cue_recall_weight} trains against the dataset's lit keypoint "
                     "features, but the policy was built without its metadata; lerobot-train passes it "
-                    "(make_policy(cfg, ds_meta=...)). To train without, set cue_recall_weight=0."
+                    "(make_policy(cfg, ds_meta=...)). To train without, set memory.cue_recall_weight=0."
                 )
             recall = cue_recall_loss(self.model, prefix, self._cue_recall.lookup(batch["index"]))
-            per_sample = per_sample + cfg.cue_recall_weight * recall
+            per_sample = per_sample + cfg.memory.cue_recall_weight * recall
             logs["cue_recall"] = recall.mean().item()
         return per_sample, logs, prefix, z0
 

@@ -1,8 +1,8 @@
 """The prior-content test (the paper's App. G, "own versus cross-episode donor prior"), as evaluation options.
 
-`prior_source="donor"`: each batch row starts its chunk from another row's carried prior, the next row's
+`inference.prior_source="donor"`: each batch row starts its chunk from another row's carried prior, the next row's
 (`lerobot-eval` steps its envs in lockstep, so that is another episode at the same step), instead of its own.
-`donor_view=<camera>`: that camera's frame is the next row's too (the paper's protocol of replacing one view by
+`inference.donor_view=<camera>`: that camera's frame is the next row's too (the paper's protocol of replacing one view by
 another episode's frame). Paired with the own-prior run on the same evaluation seeds, the difference in success
 says how much of what the policy does comes from the prior's own content. Both need a batch of at least 2.
 """
@@ -19,7 +19,7 @@ class DonorBatchError(ValueError):
 def _next_row(x: Tensor) -> Tensor:
     if x.shape[0] < 2:
         raise DonorBatchError(
-            "prior_source=\"donor\" / donor_view take the prior or frame of another episode in the batch, and this "
+            "inference.prior_source=\"donor\" / inference.donor_view take the prior or frame of another episode in the batch, and this "
             "batch has one row; evaluate with --eval.batch_size >= 2 (lerobot-eval steps its envs in lockstep)."
         )
     return x.roll(1, dims=0)

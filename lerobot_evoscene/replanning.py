@@ -1,4 +1,4 @@
-"""Early re-planning when the observation disagrees with the carried scene (`replan_mismatch` > 0).
+"""Early re-planning when the observation disagrees with the carried scene (`inference.replan_mismatch` > 0).
 
 The paper's proposed next step, beyond it: a chunk predicts the scene at its key frames, so after j executed
 actions (j a key-frame offset inside the executed horizon) the policy can look again, correct that predicted

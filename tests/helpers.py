@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
@@ -13,6 +15,9 @@ STATE_DIM, ACTION_DIM = 10, 4
 
 
 def tiny_config(**overrides) -> EvoSceneConfig:
+    """The tests' tiny policy; an override may name a group's field flat (keypoints_per_view=4)."""
+    scratch = dict(vlm_hidden_size=64, vlm_num_layers=2, vlm_num_heads=4, vlm_num_kv_heads=2, vlm_intermediate_size=128,
+                   vision_depth=1, vision_hidden_size=32, vision_num_heads=2, vision_intermediate_size=64)
     kw = dict(
         device="cpu",
         push_to_hub=False,
@@ -21,15 +26,6 @@ def tiny_config(**overrides) -> EvoSceneConfig:
         n_action_steps=8,
         n_obs_slots=2,
         n_prior_slots=4,
-        vlm_hidden_size=64,
-        vlm_num_layers=2,
-        vlm_num_heads=4,
-        vlm_num_kv_heads=2,
-        vlm_intermediate_size=128,
-        vision_depth=1,
-        vision_hidden_size=32,
-        vision_num_heads=2,
-        vision_intermediate_size=64,
         expert_width=32,
         num_inference_steps=3,
         tokenizer_max_length=12,
@@ -39,8 +35,10 @@ def tiny_config(**overrides) -> EvoSceneConfig:
         },
         output_features={ACTION: PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
     )
+    given = overrides.pop("scratch", None) or {}
+    scratch.update(given if isinstance(given, dict) else dataclasses.asdict(given))
     kw.update(overrides)
-    return EvoSceneConfig(**kw)
+    return EvoSceneConfig.from_fields(**kw, scratch=scratch)
 
 
 def make_batch(cfg: EvoSceneConfig, b: int = 2, seed: int = 0, with_actions: bool = True,
@@ -90,7 +88,7 @@ def unit_stats() -> dict:
 def unroll_window(cfg: EvoSceneConfig, index, episode, seed: int = 0, pad_calls=()) -> dict:
     """A batch as lerobot-train reads it for train_prior_mode="bptt": `bptt_chunks` frames per observation,
     `n_action_steps` frames apart, and the actions of all those calls; `pad_calls` mark calls past the episode."""
-    w, p, h = cfg.bptt_chunks, cfg.n_action_steps, cfg.chunk_size
+    w, p, h = cfg.memory.bptt_chunks, cfg.n_action_steps, cfg.chunk_size
     batch = make_batch(cfg, b=len(index), seed=seed, time_steps=w, with_actions=False)
     g = torch.Generator().manual_seed(seed + 1)
     n = (w - 1) * p + h

@@ -14,7 +14,7 @@ def test_demo_pipeline_smallest(tmp_path):
     summary = demo.main([
         "--out", str(out), "--task", "reach", "--episodes", "5", "--resolution", "64", "--steps", "2",
         "--batch-size", "2", "--chunk-size", "8", "--n-action-steps", "8", "--eval-episodes", "1",
-        "--policy-arg=--policy.image_size=56", "--policy-arg=--policy.vlm_num_layers=2",
+        "--policy-arg=--policy.image_size=56", "--policy-arg=--policy.scratch.vlm_num_layers=2",
         "--policy-arg=--policy.num_inference_steps=2",
     ])
     assert summary == json.loads((out / "summary.json").read_text())

@@ -69,12 +69,12 @@ def test_eval_sets_blank_views_as_named_and_the_donor_test_only_where_a_prior_is
     assert prior["dropout25"].dropout == 0.25 and prior["dropout50"].dropout == 0.5 and prior["blind"].dropout == 1
     # Blind from the step after the first re-observation: the frames of steps 0 and EXECUTED are seen.
     assert prior["blind_after_first"].env_args == (f"--env.events=drop_views@{evidence.EXECUTED + 1}",)
-    assert prior["donor_view_replaced"].policy_args == ("--policy.prior_source=donor", "--policy.donor_view=wrist")
+    assert prior["donor_view_replaced"].policy_args == ("--policy.inference.prior_source=donor", "--policy.inference.donor_view=wrist")
     assert prior["own_view_blanked"].env_args == ("--env.events=drop_view:wrist@0",)
-    assert prior["own_view_blanked"].policy_args == () and "--policy.prior_source=donor" not in str(prior["trained"])
+    assert prior["own_view_blanked"].policy_args == () and "--policy.inference.prior_source=donor" not in str(prior["trained"])
     for own, donor in evidence.DONOR_PAIRS.values():  # each pair differs in the prior's source alone
         assert prior[own].env_args == prior[donor].env_args and prior[own].dropout == prior[donor].dropout
-        assert set(prior[donor].policy_args) - set(prior[own].policy_args) == {"--policy.prior_source=donor"}
+        assert set(prior[donor].policy_args) - set(prior[own].policy_args) == {"--policy.inference.prior_source=donor"}
 
 
 def test_report_tables_camera_dropout_against_the_baseline_and_own_against_donor_prior(tmp_path):
@@ -160,7 +160,7 @@ def test_a_cell_records_the_budget_its_checkpoint_was_trained_with():
     """A cell evaluated again from a kept training folder reports the steps and batch size of its training
     command, not the flags of the run that evaluated it; without a command, the flags."""
     s = evidence.Settings(Path("x"), steps=1500, batch_size=8)
-    info = {"command": "lerobot-train --steps=400 --batch_size=4 --policy.scene_noise_scale=0.0 --seed=0"}
+    info = {"command": "lerobot-train --steps=400 --batch_size=4 --policy.memory.scene_noise_scale=0.0 --seed=0"}
     assert evidence.trained_budget(info, s) == (400, 4)
     assert evidence.trained_budget({}, s) == (1500, 8)
 

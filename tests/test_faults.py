@@ -18,7 +18,7 @@ from lerobot_evoscene.tools.export import export_deployment
 
 BIN = Path(sys.executable).parent
 TINY = Path(__file__).parents[1] / "policy_configs" / "evoscene_tiny.json"
-FAST = ["--policy.image_size=56", "--policy.vlm_num_layers=2", "--policy.chunk_size=8", "--policy.n_action_steps=8",
+FAST = ["--policy.image_size=56", "--policy.scratch.vlm_num_layers=2", "--policy.chunk_size=8", "--policy.n_action_steps=8",
         "--policy.num_inference_steps=2", "--batch_size=2", "--log_freq=1"]
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
 

@@ -13,7 +13,7 @@ from lerobot_evoscene.data.record_suite import record_suite
 BIN = Path(sys.executable).parent
 ROOT = Path(__file__).parents[1]
 TINY = ROOT / "policy_configs" / "evoscene_tiny.json"
-FAST = ["--policy.image_size=56", "--policy.vlm_num_layers=2", "--policy.chunk_size=8", "--policy.n_action_steps=8",
+FAST = ["--policy.image_size=56", "--policy.scratch.vlm_num_layers=2", "--policy.chunk_size=8", "--policy.n_action_steps=8",
         "--policy.num_inference_steps=2"]
 
 pytestmark = pytest.mark.slow
@@ -75,10 +75,10 @@ PAPER = ROOT / "policy_configs" / "evoscene_paper.json"
 # The paper preset's recipe (hooks, weights, warm prior, horizon) at tiny sizes: only sizes and devices change.
 PAPER_AT_TINY_SIZES = [
     "--policy.pretrained_backbone_path=null", "--policy.device=cpu", "--policy.dtype=float32",
-    "--policy.image_size=56", "--policy.vlm_hidden_size=64", "--policy.vlm_num_layers=2",
-    "--policy.vlm_num_heads=4", "--policy.vlm_num_kv_heads=2", "--policy.vlm_intermediate_size=128",
-    "--policy.vision_depth=1", "--policy.vision_hidden_size=32", "--policy.vision_num_heads=2",
-    "--policy.vision_intermediate_size=64", "--policy.expert_width=32", "--policy.expert_intermediate_size=0",
+    "--policy.image_size=56", "--policy.scratch.vlm_hidden_size=64", "--policy.scratch.vlm_num_layers=2",
+    "--policy.scratch.vlm_num_heads=4", "--policy.scratch.vlm_num_kv_heads=2", "--policy.scratch.vlm_intermediate_size=128",
+    "--policy.scratch.vision_depth=1", "--policy.scratch.vision_hidden_size=32", "--policy.scratch.vision_num_heads=2",
+    "--policy.scratch.vision_intermediate_size=64", "--policy.expert_width=32", "--policy.expert_intermediate_size=0",
     "--policy.aux_width=0", "--policy.chunk_size=8", "--policy.n_action_steps=8",
     "--policy.num_inference_steps=2", "--policy.tokenizer_max_length=32", "--num_workers=0",
 ]

@@ -57,11 +57,11 @@ def lingbot_layout(cfg, norms="scale_shift", final_norm="plain", separate_time_p
                    state_dim=STATE_DIM, action_dim=ACTION_DIM, extras=True) -> dict:
     """{name: shape} of LingbotVlaPolicy.state_dict() at `cfg`'s sizes. Defaults: the released form
     (configs/vla/robotwin_load20000h.yaml: adanorm_time, old_adanorm, no separate_time_proj)."""
-    d, h, kv = cfg.vlm_hidden_size, cfg.vlm_num_heads, cfg.vlm_num_kv_heads
-    hd, inter, vd, vi = d // h, cfg.vlm_intermediate_size, cfg.vision_hidden_size, cfg.vision_intermediate_size
+    d, h, kv = cfg.scratch.vlm_hidden_size, cfg.scratch.vlm_num_heads, cfg.scratch.vlm_num_kv_heads
+    hd, inter, vd, vi = d // h, cfg.scratch.vlm_intermediate_size, cfg.scratch.vision_hidden_size, cfg.scratch.vision_intermediate_size
     w, ei = cfg.expert_width, cfg.expert_intermediate_size or 4 * cfg.expert_width
     out = {Q + "visual.patch_embed.proj.weight": (vd, 3, 2, 14, 14)}  # Conv3d, no bias
-    for b in range(cfg.vision_depth):  # Qwen2_5_VLVisionBlock
+    for b in range(cfg.scratch.vision_depth):  # Qwen2_5_VLVisionBlock
         p = f"{Q}visual.blocks.{b}."
         out |= {p + "norm1.weight": (vd,), p + "norm2.weight": (vd,), p + "attn.qkv.weight": (3 * vd, vd),
                 p + "attn.qkv.bias": (3 * vd,), p + "attn.proj.weight": (vd, vd), p + "attn.proj.bias": (vd,)}
@@ -70,7 +70,7 @@ def lingbot_layout(cfg, norms="scale_shift", final_norm="plain", separate_time_p
     m = vd * 4  # Qwen2_5_VLPatchMerger: context_dim * spatial_merge_size ** 2
     out |= {Q + "visual.merger.ln_q.weight": (vd,), Q + "visual.merger.mlp.0.weight": (m, m),
             Q + "visual.merger.mlp.0.bias": (m,), Q + "visual.merger.mlp.2.weight": (d, m),
-            Q + "visual.merger.mlp.2.bias": (d,), Q + "model.embed_tokens.weight": (cfg.vlm_vocab_size, d),
+            Q + "visual.merger.mlp.2.bias": (d,), Q + "model.embed_tokens.weight": (cfg.scratch.vlm_vocab_size, d),
             Q + "model.norm.weight": (d,)}
 
     def attention(p, width):  # Qwen2Attention / Qwen2_5_VLAttention: q, k, v with bias, o without
@@ -83,7 +83,7 @@ def lingbot_layout(cfg, norms="scale_shift", final_norm="plain", separate_time_p
         return {p + "mlp.gate_proj.weight": (n, width), p + "mlp.up_proj.weight": (n, width),
                 p + "mlp.down_proj.weight": (width, n)}
 
-    for layer in range(cfg.vlm_num_layers):
+    for layer in range(cfg.scratch.vlm_num_layers):
         p = f"{Q}model.layers.{layer}."
         out |= attention(p, d) | mlp(p, d, inter) | {p + "input_layernorm.weight": (d,),
                                                      p + "post_attention_layernorm.weight": (d,)}
@@ -101,7 +101,7 @@ def lingbot_layout(cfg, norms="scale_shift", final_norm="plain", separate_time_p
         out |= {"model.action_time_mlp_in.weight": (w, 2 * w), "model.action_time_mlp_in.bias": (w,),
                 "model.action_time_mlp_out.weight": (w, w), "model.action_time_mlp_out.bias": (w,)}
     if extras:  # kept by use_lm_head, and LingBot-VLA-Depth's direct-mode alignment head (an MLP)
-        out |= {Q + "lm_head.weight": (cfg.vlm_vocab_size, d), "model.depth_align_head.0.weight": (16, d),
+        out |= {Q + "lm_head.weight": (cfg.scratch.vlm_vocab_size, d), "model.depth_align_head.0.weight": (16, d),
                 "model.depth_align_head.0.bias": (16,), "model.depth_align_head.2.weight": (8, 16),
                 "model.depth_align_head.2.bias": (8,)}
     return out
@@ -144,7 +144,7 @@ def straight_copies(cfg) -> dict:
             pairs["model.backbone.vlm.visual." + k.removeprefix(Q + "visual.")] = k
         elif k.startswith(Q + "model."):
             pairs["model.backbone.vlm.language_model." + k.removeprefix(Q + "model.")] = k
-    for layer in range(cfg.vlm_num_layers):
+    for layer in range(cfg.scratch.vlm_num_layers):
         src, dst = f"{E}layers.{layer}.", f"model.expert.layers.{layer}."
         for n in ("q_proj", "k_proj", "v_proj"):
             for leaf in ("weight", "bias"):
@@ -166,7 +166,7 @@ def test_every_mapped_tensor_arrives_where_it_should(released):
         assert torch.equal(own[ours], tensors[theirs].float()), (ours, theirs)
     w = policy.config.expert_width
     zeros = torch.zeros(w, w)
-    for layer in range(policy.config.vlm_num_layers):
+    for layer in range(policy.config.scratch.vlm_num_layers):
         for theirs, ours in (("input_layernorm", "attn_norm"), ("post_attention_layernorm", "mlp_norm")):
             src, dst = f"{E}layers.{layer}.{theirs}.", f"model.expert.layers.{layer}.{ours}."
             assert torch.equal(own[dst + "norm.weight"], tensors[src + "weight"].float())
@@ -180,7 +180,7 @@ def test_every_mapped_tensor_arrives_where_it_should(released):
     assert not own["model.expert.final_norm.modulation.weight"].any()
     assert policy.model.expert.time_mlp is None  # the AdaRMS condition is the sine-cosine features themselves
     report = policy.lingbot_init_report
-    n_norm = 3 * (2 * policy.config.vlm_num_layers + 1)
+    n_norm = 3 * (2 * policy.config.scratch.vlm_num_layers + 1)
     assert set(report.loaded) == set(pairs) | {k for k in report.loaded if "_norm." in k}
     assert len(report.loaded) == len(pairs) + n_norm
 
@@ -431,7 +431,7 @@ def test_rope_theta_reaches_a_pretrained_backbone(tmp_path):
     Qwen2_5_VLForConditionalGeneration(tiny_qwen2_5_vl_config(cfg)).save_pretrained(tmp_path)
     policy = EvoScenePolicy(tiny_config(pretrained_backbone_path=str(tmp_path), rope_theta=10000.0))
     rotary = policy.model.backbone.vlm.language_model.rotary_emb
-    head_dim = cfg.vlm_hidden_size // cfg.vlm_num_heads
+    head_dim = cfg.scratch.vlm_hidden_size // cfg.scratch.vlm_num_heads
     expected = 1.0 / 10000.0 ** (torch.arange(0, head_dim, 2).float() / head_dim)
     torch.testing.assert_close(rotary.inv_freq, expected)
     assert policy.model.backbone.dims.rope_theta == 10000.0

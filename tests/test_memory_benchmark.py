@@ -15,11 +15,11 @@ import memory  # noqa: E402
 
 def test_modes_differ_only_in_the_training_prior_and_the_ceiling_keeps_the_cue():
     for name, mode in memory.MODES.items():
-        assert all(a.startswith("--policy.train_prior_mode=") or a.startswith("--policy.bptt_")
+        assert all(a.startswith("--policy.train_prior_mode=") or a.startswith("--policy.memory.bptt_")
                    for a in mode.train_args), name
     assert memory.MODES["cue_visible"].cue_visible and not memory.MODES["bptt"].cue_visible
     assert memory.EVALS["blind"][0] == 1.0 and "--env.events=drop_views@cue" in memory.EVALS["dropped_after_cue"][1]
-    assert "--policy.prior_source=donor" in memory.EVALS["donor_prior"][1]
+    assert "--policy.inference.prior_source=donor" in memory.EVALS["donor_prior"][1]
 
 
 def test_the_spanning_unroll_reaches_from_the_last_cue_call_to_the_latest_decision():
@@ -60,9 +60,9 @@ def test_the_donor_view_conditions_are_the_evidence_runners_and_change_one_camer
     assert memory.evals_for(None) is memory.EVALS
     e = memory.evals_for("external")
     assert set(e) - set(memory.EVALS) == {k for pair in memory.DONOR_VIEW_PAIRS for k in pair}
-    assert e["own_view_replaced"] == (0.0, ("--policy.donor_view=external",))
-    assert e["donor_view_replaced"] == (0.0, ("--policy.prior_source=donor", "--policy.donor_view=external"))
-    assert e["donor_view_blanked"] == (0.0, ("--policy.prior_source=donor", "--env.events=drop_view:external@0"))
+    assert e["own_view_replaced"] == (0.0, ("--policy.inference.donor_view=external",))
+    assert e["donor_view_replaced"] == (0.0, ("--policy.inference.prior_source=donor", "--policy.inference.donor_view=external"))
+    assert e["donor_view_blanked"] == (0.0, ("--policy.inference.prior_source=donor", "--env.events=drop_view:external@0"))
 
 
 def test_report_pairs_own_and_donor_prior_under_a_replaced_view(tmp_path):
@@ -115,14 +115,14 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
     # A curriculum cell starts from that checkpoint's weights, named after both modes.
     # An --eval-arg reaches every evaluation and is kept in the cell.
     memory.main([*args[:4], "--modes", "cold", "--init-from", "bptt", *args[6:],
-                 "--eval-arg=--policy.action_noise_scale=0"])
+                 "--eval-arg=--policy.inference.action_noise_scale=0"])
     curriculum = out / "remember_side" / "cold_from_bptt" / "seed0"
     cell = json.loads((curriculum / "cell.json").read_text())
     assert cell["init_from"] == "bptt" and f"--policy.path={folder / 'train' / 'checkpoints' / 'last' / 'pretrained_model'}" \
         in cell["train"]["command"]
     assert "--policy.train_prior_mode=cold" in cell["train"]["command"]
-    assert cell["eval_args"] == ["--policy.action_noise_scale=0"]
-    assert all("--policy.action_noise_scale=0" in (curriculum / f"eval_{name}.log").read_text().splitlines()[0]
+    assert cell["eval_args"] == ["--policy.inference.action_noise_scale=0"]
+    assert all("--policy.inference.action_noise_scale=0" in (curriculum / f"eval_{name}.log").read_text().splitlines()[0]
                for name in memory.EVALS)
 
     # Where each episode went: the candidate the arm came closest to after the decision, beside success.
@@ -142,8 +142,8 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
     from cue_probe import CALLS, cue_probe
 
     probe = cue_probe(folder / "train" / "checkpoints" / "last" / "pretrained_model", "remember_side", 10, 5000,
-                      policy_args={"scene_noise_scale": "0"})
-    assert probe["policy_args"] == {"scene_noise_scale": "0", "prior_mode": "recurrent"}
+                      policy_args={"memory.scene_noise_scale": "0"})
+    assert probe["policy_args"] == {"memory.scene_noise_scale": "0", "prior_mode": "recurrent"}
     assert probe["episodes"] == 10 and 50.0 <= probe["majority_answer_pc"] <= 100.0
     assert set(probe["held_out_episodes"]) == set(probe["held_out_pc"]) == set(probe["subset_majority_answer_pc"])
     # The first delay and decision calls always have a carried prior; a one-period cue's last call does not.

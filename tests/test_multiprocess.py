@@ -19,7 +19,7 @@ from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
 
 BIN = Path(sys.executable).parent
 TINY = Path(__file__).parents[1] / "policy_configs" / "evoscene_tiny.json"
-ARGS = ["--policy.image_size=56", "--policy.vlm_num_layers=2", "--policy.chunk_size=8", "--policy.n_action_steps=8",
+ARGS = ["--policy.image_size=56", "--policy.scratch.vlm_num_layers=2", "--policy.chunk_size=8", "--policy.n_action_steps=8",
         "--policy.num_inference_steps=2", '--policy.loss_hooks=["rep","pred","geo"]', "--steps=3", "--save_freq=3",
         "--log_freq=1", "--num_workers=0"]
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}

@@ -35,7 +35,7 @@ def rollout(threshold: float, prior_mode: str = "recurrent", steps: int = 2 * ST
 
 def test_off_by_default_one_prefix_pass_per_chunk():
     p, _, prefixes, chunks = rollout(0.0)
-    assert p.config.replan_mismatch == 0.0 and len(chunks) == 2 and len(prefixes) == 2
+    assert p.config.inference.replan_mismatch == 0.0 and len(chunks) == 2 and len(prefixes) == 2
     assert p._replanner.check_at == {3, 6}  # the key frames before the queue runs dry
 
 

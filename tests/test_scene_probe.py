@@ -46,7 +46,7 @@ def recording_and_policy(tmp_path_factory):
     base = tmp_path_factory.mktemp("probe")
     root = record_suite(base / "reach", "local/reach", "reach", episodes=6, seed=0, resolution=32, randomized=True)
     args = demo.parse_args(["--chunk-size", "8", "--n-action-steps", "4", "--hooks",
-                            "--policy-arg=--policy.image_size=56", "--policy-arg=--policy.vlm_num_layers=2",
+                            "--policy-arg=--policy.image_size=56", "--policy-arg=--policy.scratch.vlm_num_layers=2",
                             "--policy-arg=--policy.num_inference_steps=2"])
     ckpt = demo.save_untrained(args, root, "local/reach", base / "policy")
     return root, ckpt

@@ -70,7 +70,7 @@ def test_a_checkpoint_without_the_route_loads_with_it_at_zero(tmp_path, caplog):
         torch.testing.assert_close(routed.state_dict()[k], v)
     routed.save_pretrained(tmp_path / "routed")
     again = EvoScenePolicy.from_pretrained(tmp_path / "routed")
-    assert again.config.scene_to_state and again.model.scene_to_state is not None
+    assert again.config.memory.scene_to_state and again.model.scene_to_state is not None
 
 
 def test_no_prior_slots_no_route():

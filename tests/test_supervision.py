@@ -353,4 +353,4 @@ def test_ablation_presets_cover_every_row():
         assert {k: v for k, v in preset.items() if k != "policy"} == {k: v for k, v in tiny.items() if k != "policy"}
         rest = {k: v for k, v in policy.items() if k not in SWITCHES}
         assert rest == {k: v for k, v in tiny["policy"].items() if k not in SWITCHES}, name
-        EvoSceneConfig(**{k: v for k, v in policy.items() if k != "type"})
+        EvoSceneConfig.from_fields(**policy)

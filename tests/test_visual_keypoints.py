@@ -155,7 +155,7 @@ def test_keypoint_policy_trains_and_its_checkpoint_reloads_and_acts_identically(
     assert stem_grad is not None and stem_grad.abs().sum() > 0
     policy.eval()
     policy.save_pretrained(tmp_path / "ckpt")
-    saved = json.loads((tmp_path / "ckpt" / "config.json").read_text())
+    saved = json.loads((tmp_path / "ckpt" / "config.json").read_text())["scratch"]
     assert (saved["keypoints_per_view"], saved["keypoint_route"], saved["random_shift_px"],
             saved["keypoint_presence"]) == (K, "both", 2, presence)
     reloaded = EvoScenePolicy.from_pretrained(tmp_path / "ckpt")

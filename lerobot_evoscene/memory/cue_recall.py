@@ -81,18 +81,18 @@ class CueRecallTargets:
 
 
 def load_for_training(config, dataset_meta, image_keys: list[str], keypoints) -> CueRecallTargets | None:
-    """The targets `cue_recall_weight` > 0 trains against, checked against the policy's cameras and keypoints
-    (model/visual_keypoints.py): `cue_recall_targets`, or the default file under the training dataset's root.
+    """The targets `memory.cue_recall_weight` > 0 trains against, checked against the policy's cameras and keypoints
+    (model/visual_keypoints.py): `memory.cue_recall_targets`, or the default file under the training dataset's root.
     None without a weight or without a dataset (lerobot-eval reloads the policy with none)."""
-    if config.cue_recall_weight == 0.0 or dataset_meta is None:
+    if config.memory.cue_recall_weight == 0.0 or dataset_meta is None:
         return None
-    path = Path(config.cue_recall_targets) if config.cue_recall_targets else default_targets_path(dataset_meta.root)
+    path = Path(config.memory.cue_recall_targets) if config.memory.cue_recall_targets else default_targets_path(dataset_meta.root)
     if not path.is_file():
         raise EvoSceneConfigError(
-            f"`cue_recall_weight`={config.cue_recall_weight} trains against lit keypoint features, but {path} does "
+            f"`memory.cue_recall_weight`={config.memory.cue_recall_weight} trains against lit keypoint features, but {path} does "
             "not exist. Record the same episodes with the cue kept in view (record_suite --events=show:cue@cue) "
             "and write them with python -m lerobot_evoscene.memory.cue_recall_targets --checkpoint CKPT --lit-root "
-            "LIT --root DATA, or set cue_recall_weight=0."
+            "LIT --root DATA, or set memory.cue_recall_weight=0."
         )
     targets = CueRecallTargets.load(path)
     targets.check(image_keys, (len(image_keys), keypoints.num_keypoints, keypoints.stem.features), path)

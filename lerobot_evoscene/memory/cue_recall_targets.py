@@ -81,7 +81,7 @@ def write_cue_recall_targets(checkpoint: str | Path, lit_root: str | Path, root:
     policy = EvoScenePolicy.from_pretrained(str(checkpoint)).eval()
     stem = policy.model.keypoints
     if stem is None:
-        raise EvoSceneConfigError(f"The checkpoint at {checkpoint} has no visual keypoints (keypoints_per_view=0).")
+        raise EvoSceneConfigError(f"The checkpoint at {checkpoint} has no visual keypoints (scratch.keypoints_per_view=0).")
     missing = [k for k in policy.image_keys if k not in lit.meta.camera_keys]
     if missing:
         raise EvoSceneConfigError(f"Cameras {missing} of the checkpoint are not in the lit recording at {lit_root}.")

@@ -1,4 +1,4 @@
-"""How a chunk's written-back scene becomes the next chunk's prior (`prior_carry`).
+"""How a chunk's written-back scene becomes the next chunk's prior (`memory.prior_carry`).
 
 "replace" (the paper): the next prior is ẑ^(k), the scene co-denoised at the key frame the executed actions
 reached. That scene is trained towards the future observation's features, so whatever the camera stops

@@ -1,4 +1,4 @@
-"""The corrected scene read into the expert's state token (`scene_to_state`, beyond the paper).
+"""The corrected scene read into the expert's state token (`memory.scene_to_state`, beyond the paper).
 
 The paper's action expert reads the scene state only as keys and values among the VLM prefix's: the prior
 slots' s_p sits beside hundreds of image and language tokens. At the tiny preset that route was never learned
@@ -7,7 +7,7 @@ presence enters the state token r_t (benchmarks/results/memory/README.md, varian
 carried scene the same direct route: r_t's embedding gains P · flatten(s_p), with P a linear map that starts
 at zero, so a checkpoint trained without it loads and behaves as before until the route is trained.
 
-`scene_to_keypoints` is the same map aimed one step earlier, at the V·K·F keypoint features inside r_t, before the
+`memory.scene_to_keypoints` is the same map aimed one step earlier, at the V·K·F keypoint features inside r_t, before the
 state projection. A checkpoint that reads a lit cue from its keypoints' presence (the ceiling above) already
 acts on those inputs, so a carried cue written there needs no new reading downstream; written into the token,
 the cue was a small part of a large route output the expert did not act on (the cue probe's cue gap and share,

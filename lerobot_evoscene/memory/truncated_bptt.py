@@ -1,6 +1,6 @@
 """Truncated backprop through time over the recurrent scene prior (`train_prior_mode="bptt"`).
 
-One training sample is W = `bptt_chunks` consecutive control calls of one episode, at frames t, t+P, ...,
+One training sample is W = `memory.bptt_chunks` consecutive control calls of one episode, at frames t, t+P, ...,
 t+(W-1)P (P = n_action_steps). Each call has the usual loss (action and scene flow matching, loss hooks), and
 the prior of call i+1 is call i's write-back ẑ^(k_K), one Euler step from the call's scene noise,
 ẑ = ε - v_z(ε, τ=1), with its graph kept (one extra expert pass per call). So the action loss of a decision
@@ -24,7 +24,7 @@ from lerobot_evoscene.model.inputs import EvoSceneInputError
 def split_calls(batch: dict, config: EvoSceneConfig) -> list[tuple[dict, Tensor]]:
     """A windowed batch -> per control call (its batch, as one call's training batch; (B,) bool rows inside the
     episode). Observations carry a time axis of W frames, actions (W-1)P + chunk_size steps."""
-    w, p, h = config.bptt_chunks, config.warm_prior_period, config.chunk_size
+    w, p, h = config.memory.bptt_chunks, config.warm_prior_period, config.chunk_size
     state = batch.get(OBS_STATE)
     actions = batch.get(ACTION)
     if not (torch.is_tensor(state) and state.ndim == 3 and state.shape[1] == w

@@ -21,12 +21,13 @@ from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConf
 logger = logging.getLogger(__name__)
 
 
-# Qwen2.5-VL-3B-Instruct's sizes as config fields: the paper's architecture with random weights (no download),
-# for memory and latency measurements and weight-free shape checks.
+# Qwen2.5-VL-3B-Instruct's sizes as config fields (the `scratch` group): the paper's architecture with random
+# weights (no download), for memory and latency measurements and weight-free shape checks.
 QWEN2_5_VL_3B_SIZES = dict(
-    pretrained_backbone_path=None, vlm_hidden_size=2048, vlm_num_layers=36, vlm_num_heads=16, vlm_num_kv_heads=2,
-    vlm_intermediate_size=11008, vlm_vocab_size=151936, vlm_rms_norm_eps=1e-6,
-    vision_depth=32, vision_hidden_size=1280, vision_num_heads=16, vision_intermediate_size=3420,
+    pretrained_backbone_path=None,
+    scratch=dict(vlm_hidden_size=2048, vlm_num_layers=36, vlm_num_heads=16, vlm_num_kv_heads=2,
+                 vlm_intermediate_size=11008, vlm_vocab_size=151936, vlm_rms_norm_eps=1e-6,
+                 vision_depth=32, vision_hidden_size=1280, vision_num_heads=16, vision_intermediate_size=3420),
 )
 
 
@@ -44,25 +45,25 @@ class BackboneDims:
 def tiny_qwen2_5_vl_config(cfg: EvoSceneConfig) -> Qwen2_5_VLConfig:
     """A random-init Qwen2.5-VL sized by the config's vlm_*/vision_* fields."""
     text = dict(
-        hidden_size=cfg.vlm_hidden_size,
-        num_hidden_layers=cfg.vlm_num_layers,
-        num_attention_heads=cfg.vlm_num_heads,
-        num_key_value_heads=cfg.vlm_num_kv_heads,
-        intermediate_size=cfg.vlm_intermediate_size,
-        vocab_size=cfg.vlm_vocab_size,
-        rms_norm_eps=cfg.vlm_rms_norm_eps,
+        hidden_size=cfg.scratch.vlm_hidden_size,
+        num_hidden_layers=cfg.scratch.vlm_num_layers,
+        num_attention_heads=cfg.scratch.vlm_num_heads,
+        num_key_value_heads=cfg.scratch.vlm_num_kv_heads,
+        intermediate_size=cfg.scratch.vlm_intermediate_size,
+        vocab_size=cfg.scratch.vlm_vocab_size,
+        rms_norm_eps=cfg.scratch.vlm_rms_norm_eps,
         max_position_embeddings=4096,
         rope_parameters={"rope_type": "default", "rope_theta": cfg.rope_theta or 10000.0,
                          "mrope_section": _mrope_section(cfg)},
         pad_token_id=0,
     )
     vision = dict(
-        depth=cfg.vision_depth,
-        hidden_size=cfg.vision_hidden_size,
-        num_heads=cfg.vision_num_heads,
-        intermediate_size=cfg.vision_intermediate_size,
-        out_hidden_size=cfg.vlm_hidden_size,
-        fullatt_block_indexes=[cfg.vision_depth - 1],
+        depth=cfg.scratch.vision_depth,
+        hidden_size=cfg.scratch.vision_hidden_size,
+        num_heads=cfg.scratch.vision_num_heads,
+        intermediate_size=cfg.scratch.vision_intermediate_size,
+        out_hidden_size=cfg.scratch.vlm_hidden_size,
+        fullatt_block_indexes=[cfg.scratch.vision_depth - 1],
         window_size=112,
         patch_size=14,
         spatial_merge_size=2,
@@ -78,7 +79,7 @@ def tiny_qwen2_5_vl_config(cfg: EvoSceneConfig) -> Qwen2_5_VLConfig:
 def _mrope_section(cfg: EvoSceneConfig) -> list[int]:
     # M-RoPE splits the rotary half-dimension into (t, h, w) sections; the prefix uses one position per
     # token on all three axes, which makes M-RoPE equal to plain RoPE.
-    half = cfg.vlm_hidden_size // cfg.vlm_num_heads // 2
+    half = cfg.scratch.vlm_hidden_size // cfg.scratch.vlm_num_heads // 2
     t = half // 4
     h = (half - t) // 2
     return [t, h, half - t - h]

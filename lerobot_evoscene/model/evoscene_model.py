@@ -73,9 +73,9 @@ class EvoSceneModel(nn.Module):
         self.scene_prefix = (ScenePrefix(num_views, cfg.n_obs_slots, cfg.n_prior_slots, d, self.backbone.embedding_std)
                              if cfg.scene_prefix else None)
         # Built only when configured, so checkpoints without it keep their exact state-dict keys.
-        self.keypoints = (VisualKeypoints(num_views, image_shape, cfg.keypoints_per_view, cfg.keypoint_channels,
-                                          cfg.keypoint_route, d, self.backbone.embedding_std, cfg.keypoint_presence)
-                          if cfg.keypoints_per_view else None)
+        self.keypoints = (VisualKeypoints(num_views, image_shape, cfg.scratch.keypoints_per_view, cfg.scratch.keypoint_channels,
+                                          cfg.scratch.keypoint_route, d, self.backbone.embedding_std, cfg.scratch.keypoint_presence)
+                          if cfg.scratch.keypoints_per_view else None)
 
         depth = cfg.expert_depth or dims.num_layers
         if depth > dims.num_layers:
@@ -116,10 +116,10 @@ class EvoSceneModel(nn.Module):
                                    if cfg.key_frame_sampling == "sampled" and self.num_scene_frames else None)
 
         # Built only for the gated carry, so checkpoints with the paper's write-back keep their exact keys.
-        self.prior_carry = GatedPriorCarry(d) if cfg.prior_carry == "gated" else None
-        self.scene_to_state = SceneToState(cfg.n_prior_slots, d, w) if cfg.scene_to_state else None
+        self.prior_carry = GatedPriorCarry(d) if cfg.memory.prior_carry == "gated" else None
+        self.scene_to_state = SceneToState(cfg.n_prior_slots, d, w) if cfg.memory.scene_to_state else None
         self.scene_to_keypoints = (SceneToState(cfg.n_prior_slots, d, self.keypoints.state_features)
-                                   if cfg.scene_to_keypoints else None)
+                                   if cfg.memory.scene_to_keypoints else None)
 
     def carry(self, prior: torch.Tensor | None, scene: torch.Tensor) -> torch.Tensor:
         """The next prior from the one a chunk started from and its written-back scene (B, [K,] N_prior, D)."""

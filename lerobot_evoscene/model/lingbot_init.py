@@ -287,10 +287,10 @@ def plan_lingbot_init(policy, shapes: dict[str, tuple[int, ...]]) -> LingbotPlan
     our_vis = _layer_count(own, "model.backbone.vlm.visual.blocks.")
     if n_vlm != dims.num_layers:
         problems.append(f"the checkpoint's VLM has {n_vlm} layers, this policy's {dims.num_layers}: set "
-                        "`pretrained_backbone_path` to the Qwen2.5-VL LingBot-VLA was built on (or vlm_num_layers)")
+                        "`pretrained_backbone_path` to the Qwen2.5-VL LingBot-VLA was built on (or scratch.vlm_num_layers)")
     if n_vis != our_vis:
         problems.append(f"the checkpoint's vision tower has {n_vis} blocks, this policy's {our_vis}: set "
-                        "`pretrained_backbone_path` to the Qwen2.5-VL LingBot-VLA was built on (or vision_depth)")
+                        "`pretrained_backbone_path` to the Qwen2.5-VL LingBot-VLA was built on (or scratch.vision_depth)")
     if n_exp != len(model.expert.layers) or model.expert_layer_map != list(range(n_exp)):
         problems.append(f"the checkpoint's action expert has {n_exp} layers (one per VLM layer), this policy's "
                         f"{len(model.expert.layers)}: set `expert_depth`=0 (as deep as the VLM)")
@@ -301,7 +301,7 @@ def plan_lingbot_init(policy, shapes: dict[str, tuple[int, ...]]) -> LingbotPlan
     if dims.rms_norm_eps != LINGBOT_EXPERT_EPS:
         problems.append(f"LingBot-VLA's expert norms use eps {LINGBOT_EXPERT_EPS:g}, this policy's "
                         f"{dims.rms_norm_eps:g} (the VLM's): set `pretrained_backbone_path` to the Qwen2.5-VL "
-                        f"LingBot-VLA was built on, or `vlm_rms_norm_eps`={LINGBOT_EXPERT_EPS:g} for a random-init VLM")
+                        f"LingBot-VLA was built on, or `scratch.vlm_rms_norm_eps`={LINGBOT_EXPERT_EPS:g} for a random-init VLM")
     if problems:
         raise LingbotCheckpointError("LingBot-VLA checkpoint does not fit this policy: " + "; ".join(problems) + ".")
 
@@ -311,11 +311,11 @@ def plan_lingbot_init(policy, shapes: dict[str, tuple[int, ...]]) -> LingbotPlan
     for key in own:
         if key.startswith("model.backbone.vlm.visual."):
             src, fix = VLM + "visual." + key.removeprefix("model.backbone.vlm.visual."), \
-                vlm_fix + " or vision_hidden_size / vision_num_heads / vision_intermediate_size"
+                vlm_fix + " or scratch.vision_hidden_size / vision_num_heads / vision_intermediate_size"
         elif key.startswith("model.backbone.vlm.language_model."):
             src = VLM + "model." + key.removeprefix("model.backbone.vlm.language_model.")
-            fix = vlm_fix + (" or vlm_vocab_size" if "embed_tokens" in key else
-                             " or vlm_hidden_size / vlm_num_heads / vlm_num_kv_heads / vlm_intermediate_size")
+            fix = vlm_fix + (" or scratch.vlm_vocab_size" if "embed_tokens" in key else
+                             " or scratch.vlm_hidden_size / vlm_num_heads / vlm_num_kv_heads / vlm_intermediate_size")
         else:
             continue
         targets.append(Target(key, (Part(src),), fix))

@@ -6,7 +6,7 @@ a small conv stem with GroupNorm followed by a spatial softmax, which turns each
 explicit expected (x, y). Here one such stem (shared by all views, coordinate channels added as in
 CoordConv) reads each camera at its native resolution and gives K keypoints per view.
 
-The keypoints reach the policy by up to two routes (`keypoint_route`):
+The keypoints reach the policy by up to two routes (`scratch.keypoint_route`):
 - "prefix": each view's keypoints become K tokens appended to that view's image tokens, so they obey every
   image-token mask rule (only that view's obs slots read them; g_depth masks them with the view);
 - "state": every view's coordinates join the robot state in the expert's state token r_t, a direct path
