@@ -33,8 +33,12 @@ EXPERT_TIME_CONDITIONINGS = ("mlp", "sinusoidal", "mlp_silu")
 KEY_FRAME_SAMPLINGS = ("fixed", "sampled")  # see lerobot_evoscene/model/key_frame_offsets.py
 
 
-class EvoSceneConfigError(ValueError):
-    """A config field holds a value EvoScene cannot run with; the message names the field and the fix."""
+class EvoSceneConfigError(Exception):
+    """A config field holds a value EvoScene cannot run with; the message names the field and the fix.
+
+    Not a ValueError on purpose: draccus turns a ValueError or TypeError raised while it builds the config into
+    "Couldn't instantiate class EvoSceneConfig" and drops the message, so lerobot-train would never show it.
+    Any other exception reaches its "Could not decode" report with the message in it."""
 
 
 # Switches that only failed variants used, removed from the config. A checkpoint or preset written before has

@@ -10,11 +10,16 @@ from collections import deque
 from pathlib import Path
 
 import torch
+from huggingface_hub import save_torch_state_dict
+from huggingface_hub.constants import SAFETENSORS_SINGLE_FILE
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.rtc.modeling_rtc import RTCProcessor
-from safetensors.torch import load_file, save_file
+from lerobot.utils.constants import TRAINING_STATE_DIR
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load_file, save_file, save_model
 from torch import Tensor, nn
 
+from lerobot_evoscene.checkpoint_checks import EvoSceneCheckpointError, check_trained_with, trained_with
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
 from lerobot_evoscene.memory.prior_carry import PRIOR_CARRY_INIT_KEEP
 from lerobot_evoscene.memory.scene_prior_store import STORE_FILE, ScenePriorStore
@@ -63,10 +68,6 @@ TRAIN_NOISE_FILE = "training_noise_state.safetensors"
 # Set while from_pretrained builds a policy whose weights come from its own checkpoint: the LingBot-VLA folder its
 # config names (a record of how it was initialised) is then neither read nor needed.
 _RELOADING_CHECKPOINT = contextvars.ContextVar("evoscene_reloading_checkpoint", default=False)
-
-
-class EvoSceneCheckpointError(RuntimeError):
-    """A checkpoint does not fit the policy built from its config."""
 
 
 class EvoScenePolicy(PreTrainedPolicy):
@@ -483,7 +484,16 @@ class EvoScenePolicy(PreTrainedPolicy):
             _RELOADING_CHECKPOINT.reset(token)
 
     def _save_pretrained(self, save_directory: Path, state_dict=None) -> None:
-        super()._save_pretrained(save_directory, state_dict=state_dict)
+        # LeRobot's own save, with what the weights were trained with in the file's metadata
+        # (checkpoint_checks.py): save_model / save_torch_state_dict as PreTrainedPolicy calls them.
+        self.config._save_pretrained(save_directory)
+        metadata = trained_with(self.config)
+        if state_dict is None:
+            model = self.module if hasattr(self, "module") else self
+            save_model(model, str(Path(save_directory) / SAFETENSORS_SINGLE_FILE), metadata=metadata)
+        else:  # a pre-gathered (e.g. FSDP full) state dict, kept in one file
+            total = sum(t.numel() * t.element_size() for t in state_dict.values())
+            save_torch_state_dict(state_dict, str(save_directory), metadata=metadata, max_shard_size=max(total, 1))
         if self.training:  # a training checkpoint (lerobot-train saves in train mode; exports are in eval mode)
             save_file(self._train_noise.state_dict(), str(Path(save_directory) / TRAIN_NOISE_FILE))
             if self.config.train_prior_mode in STORED_PRIOR_MODES:
@@ -499,7 +509,15 @@ class EvoScenePolicy(PreTrainedPolicy):
     def _load_as_safetensor(cls, model: "EvoScenePolicy", model_file: str, map_location: str, strict: bool):
         """Load weights; missing policy weights are an error, training-only weights absent from the model are
         left out with a log line. Never falls back to random weights."""
-        saved = load_file(model_file, device="cpu")
+        try:
+            with safe_open(model_file, framework="pt") as f:
+                check_trained_with(model.config, f.metadata(), model_file)
+            saved = load_file(model_file, device="cpu")
+        except SafetensorError as e:
+            raise EvoSceneCheckpointError(
+                f"{model_file} cannot be read ({e}): the file is damaged, e.g. cut short by a full disk or an "
+                "interrupted copy or download. Copy it again from where it was trained or pushed."
+            ) from e
         own = model.state_dict()
         missing = [k for k in own if k not in saved]
         unexpected = [k for k in saved if k not in own]
@@ -530,6 +548,10 @@ class EvoScenePolicy(PreTrainedPolicy):
         noise_file = Path(model_file).parent / TRAIN_NOISE_FILE
         if noise_file.is_file():
             model._train_noise.load_state_dict(load_file(str(noise_file)))
+        elif (noise_file.parent.parent / TRAINING_STATE_DIR).is_dir():  # a lerobot-train checkpoint, as --resume loads
+            logger.warning("%s is missing from this training checkpoint: a run resumed from it draws new flow-matching "
+                           "noise from here on, so its losses will not repeat the uninterrupted run's (the weights, "
+                           "optimizer and data order are intact). Restore the file to resume loss-exact.", noise_file)
         store_file = Path(model_file).parent / STORE_FILE
         if store_file.is_file() and model.config.train_prior_mode in STORED_PRIOR_MODES:
             model._prior_store.load_state_dict(load_file(str(store_file)))

@@ -21,6 +21,7 @@ denoise its scene at that count (`rescene`: sampled key frames, lerobot_evoscene
 from __future__ import annotations
 
 import logging
+import numbers
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -109,6 +110,18 @@ class RecurrentSceneState:
                 executed_steps = self._executed_from_left_over(prev_chunk_left_over)
             else:
                 executed_steps = self.default_executed
+        return self.check_executed(executed_steps)
+
+    def check_executed(self, executed_steps) -> int:
+        """A count of actions that ran, as an int in 1..chunk_size; checked on every call, the first included,
+        so a wrong count fails where it is passed rather than one chunk later."""
+        if torch.is_tensor(executed_steps) and executed_steps.numel() == 1 and not executed_steps.is_floating_point():
+            executed_steps = executed_steps.item()
+        if isinstance(executed_steps, bool) or not isinstance(executed_steps, numbers.Integral):
+            raise TypeError(
+                f"executed_steps={executed_steps!r} ({type(executed_steps).__name__}) must be an int: the number of "
+                "the previous chunk's actions that ran before this observation."
+            )
         executed_steps = int(executed_steps)
         if not 1 <= executed_steps <= self.chunk_size:
             raise ValueError(
@@ -138,6 +151,8 @@ class RecurrentSceneState:
               prev_chunk_left_over: Tensor | None = None) -> ChunkTicket:
         """Settle the previous chunk's write-back and return the prior this chunk starts from."""
         with self._lock:
+            if executed_steps is not None:
+                executed_steps = self.check_executed(executed_steps)
             self._check_batch_size(batch_size)
             executed = None
             if self._pending_scene is not None:
@@ -175,6 +190,8 @@ class RecurrentSceneState:
     def peek_prior(self, executed_steps: int | None = None) -> Tensor | None:
         """The prior the next call would start from after `executed_steps` (default n_action_steps) actions."""
         with self._lock:
+            if executed_steps is not None:
+                executed_steps = self.check_executed(executed_steps)
             if self._pending_scene is None:
                 return self._prior
             return self._scene_after(self._settle(executed_steps, None))

@@ -107,7 +107,7 @@ def test_deployment_export_drops_training_heads_and_keeps_actions(tmp_path, capl
 
 def test_incompatible_checkpoint_is_refused_not_randomised(tmp_path):
     _, src = save_full(tmp_path, tiny_config())
-    other = tiny_config(n_prior_slots=6)  # different slot count -> different parameter shapes
+    other = tiny_config(vlm_intermediate_size=96)  # another MLP width -> different parameter shapes
     with pytest.raises(EvoSceneCheckpointError, match="refusing to use random weights"):
         EvoScenePolicy.from_pretrained(src, config=other)
     deeper = tiny_config(vlm_num_layers=3)  # extra layers would be missing from the file

@@ -1,8 +1,10 @@
 """Faults: resume equals an uninterrupted run, a killed run leaves a loadable checkpoint, both checkpoint
 kinds evaluate."""
 
+import logging
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -63,6 +65,17 @@ def test_resume_continues_with_the_same_losses(dataset, two_step_run, tmp_path):
     assert set(resumed) >= {3, 4}, resumed
     for step in (3, 4):
         assert abs(resumed[step] - full[step]) <= 2e-3, (step, resumed, full)
+
+
+def test_a_training_checkpoint_without_its_noise_state_says_what_a_resume_loses(two_step_run, tmp_path, caplog):
+    """What --resume loads: the step's pretrained_model beside its training_state."""
+    step = tmp_path / "000002"
+    shutil.copytree(two_step_run / "checkpoints" / "000002", step)
+    (step / "pretrained_model" / "training_noise_state.safetensors").unlink()
+    with caplog.at_level(logging.WARNING, logger="lerobot_evoscene.modeling_evoscene"):
+        EvoScenePolicy.from_pretrained(step / "pretrained_model")
+    assert any("training_noise_state.safetensors is missing" in r.getMessage() and "losses will not repeat"
+               in r.getMessage() for r in caplog.records)
 
 
 def test_killed_run_leaves_its_last_checkpoint_loadable(dataset, tmp_path):

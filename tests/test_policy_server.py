@@ -130,3 +130,15 @@ def test_server_binds_to_loopback_by_default(monkeypatch):
     with pytest.raises(SystemExit):
         policy_server.main(["--port=50999"])
     assert seen["host"] == "127.0.0.1"
+
+
+def test_a_second_server_on_a_taken_port_refuses_to_start(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    port = free_port()
+    first, _, bound = policy_server.start_server(PolicyServerConfig(host="127.0.0.1", port=port))
+    try:
+        assert bound == port
+        with pytest.raises(SystemExit, match=rf"Could not bind the policy server to 127.0.0.1:{port} \(port in use\?\)"):
+            policy_server.main([f"--port={port}"])
+    finally:
+        first.stop(grace=None).wait(timeout=10)

@@ -7,6 +7,7 @@ import torch
 from helpers import fixed_noise, make_batch, tiny_config
 from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
+from lerobot_evoscene.configuration_evoscene import EvoSceneConfigError
 from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
 
 # chunk 8, key frames at 2, 5, 8: a re-observation after 5 actions has its own key frame, after 4 it has none.
@@ -228,7 +229,7 @@ def test_scene_noise_scale_zero_makes_the_written_back_prior_a_function_of_the_o
             priors.append(p.scene_prior.clone())
         assert torch.equal(priors[0], priors[1]) is same_prior
         assert not torch.allclose(actions[0], actions[1])
-    with pytest.raises(ValueError, match="scene_noise_scale"):
+    with pytest.raises(EvoSceneConfigError, match="scene_noise_scale"):
         tiny_config(scene_noise_scale=-1.0)
 
 
@@ -244,5 +245,5 @@ def test_action_noise_scale_zero_makes_the_chunk_a_function_of_the_observation()
             torch.manual_seed(seed)
             actions.append(p.predict_action_chunk(obs(p, 1)))
         assert torch.equal(actions[0], actions[1]) is same_chunk
-    with pytest.raises(ValueError, match="action_noise_scale"):
+    with pytest.raises(EvoSceneConfigError, match="action_noise_scale"):
         tiny_config(action_noise_scale=-0.5)

@@ -217,3 +217,16 @@ def test_recorded_sim_frame_features_equal_direct_computation(tmp_path):
                                        ref_depth_features(d, 4), atol=1e-5)
             np.testing.assert_allclose(cache.targets(idx, "scene", [CAMERAS[j]])[0, 0].numpy(),
                                        ref_point_features(d, k, t, 2), atol=1e-4)
+
+
+def test_a_truncated_teacher_cache_names_the_file_and_the_command(teacher_dataset, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+
+    root, path = teacher_dataset
+    cut = tmp_path / "sim_geometry.safetensors"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 3])
+    meta = LeRobotDatasetMetadata("local/teachers", root=root)
+    with pytest.raises(TeacherError, match=rf"(?s){cut} cannot be read .*damaged.*precompute_teachers --root "):
+        EvoScenePolicy(tiny_config(loss_hooks=["geo"], teacher_cache=str(cut)), dataset_meta=meta)

@@ -57,6 +57,21 @@ def _split_time(x: torch.Tensor, base_ndim: int, key: str) -> tuple[torch.Tensor
     )
 
 
+# How far a float image may stray outside [0, 1] (interpolation and colour jitter overshoot slightly).
+IMAGE_RANGE_TOLERANCE = 0.01
+
+
+def _check_unit_range(img: torch.Tensor, key: str) -> None:
+    lo, hi = torch.aminmax(img.detach())
+    lo, hi = float(lo), float(hi)
+    if lo < -IMAGE_RANGE_TOLERANCE or hi > 1.0 + IMAGE_RANGE_TOLERANCE:
+        scale = " (a 0..255 image? divide it by 255)" if hi > 2.0 else ""
+        raise EvoSceneInputError(
+            f"`{key}` must be a float image in [0, 1]; its values range over [{lo:g}, {hi:g}]{scale}. Run the "
+            "batch through the policy's preprocessor, which converts uint8 frames to float."
+        )
+
+
 def _check_finite(x: torch.Tensor, key: str, batch: dict) -> None:
     if torch.isfinite(x).all():
         return
@@ -103,6 +118,7 @@ def parse_observation(batch: dict, image_keys: list[str], state_dim: int, known_
         if cur.shape[-3] != 3 or min(cur.shape[-2:]) < 2:
             raise EvoSceneInputError(f"`{key}` must be channel-first RGB (B, 3, H, W); got shape {tuple(img.shape)}.")
         _check_finite(cur, key, batch)
+        _check_unit_range(img, key)
         images.append(cur)
         prev_images.append(first)
     b = images[0].shape[0]

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import safe_open
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from lerobot_evoscene.teachers.base import TeacherError, TeacherGrid, teacher_class
@@ -163,6 +163,12 @@ def bind_teacher_cache(config: Any, dataset_meta: Any, image_keys: list[str]) ->
             f"The loss hooks {list(config.loss_hooks)} need precomputed '{config.teacher}' teacher features, but "
             f"{path} does not exist. Make them once with:\n  {fix}"
         )
-    cache = TeacherCache.load(path)
+    try:
+        cache = TeacherCache.load(path)
+    except (SafetensorError, OSError) as e:  # truncated or overwritten mid-write
+        raise TeacherError(
+            f"The teacher features {path} cannot be read ({e}); the file is damaged, e.g. cut short by a full disk "
+            f"or a killed run. Delete it and make it again with:\n  {fix}"
+        ) from e
     cache.check(config, image_keys, path, fix, getattr(dataset_meta, "total_frames", None))
     return cache

@@ -90,9 +90,14 @@ def start_server(cfg, max_workers: int = 4):
     from lerobot.transport import services_pb2_grpc
 
     servicer = make_server_class()(cfg)
-    server = grpc.server(futures.ThreadPoolExecutor(max_workers=max_workers))
+    # gRPC sets SO_REUSEPORT by default: a second server would then share the port and the kernel would split
+    # clients between the two, so a robot could talk to a stale policy. One server per port.
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=max_workers), options=[("grpc.so_reuseport", 0)])
     services_pb2_grpc.add_AsyncInferenceServicer_to_server(servicer, server)
-    port = server.add_insecure_port(f"{cfg.host}:{cfg.port}")
+    try:
+        port = server.add_insecure_port(f"{cfg.host}:{cfg.port}")
+    except RuntimeError:  # newer grpcio raises where older ones return 0
+        port = 0
     if port == 0:
         raise SystemExit(f"Could not bind the policy server to {cfg.host}:{cfg.port} (port in use?); pass --port.")
     server.start()
