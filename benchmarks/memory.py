@@ -113,7 +113,7 @@ def checkpoint_of(out: Path, task: str, mode_name: str, seed: int) -> Path:
 
 def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: Path | None, msaa: int,
              privileged: bool = False, init_from: str | None = None, donor_view: str | None = None,
-             eval_args: tuple[str, ...] = ()) -> dict:
+             eval_args: tuple[str, ...] = (), only_evals: tuple[str, ...] = ()) -> dict:
     from lerobot_evoscene.envs.tasks import make_task
 
     mode = MODES[mode_name]
@@ -137,6 +137,8 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
                              f"--donor-view={donor_view} into another --out.")
         donor_view = donor_view or before
     wanted = evals_for(donor_view)
+    if only_evals:  # "recurrent" always runs: every cell reports it
+        wanted = {k: v for k, v in wanted.items() if k in ("recurrent", *only_evals)}
     if done is not None and set(done["evals"]) >= set(wanted):
         print(f"[{task} / {mode_name} / seed {seed}] done before, kept", flush=True)
         return done
@@ -206,7 +208,7 @@ def report(out: Path) -> dict:
             entry[name] = evidence.success_rate(e["successes"])
         entry["recurrent_by_cue"] = success_by_cue(c["task"], c["evals"]["recurrent"]["successes"], c["eval_seed"])
         for name, other in PAIRS + DONOR_VIEW_PAIRS:
-            if other not in c["evals"]:
+            if name not in c["evals"] or other not in c["evals"]:
                 continue
             entry[f"{name}_vs_{other}"] = evidence.paired_difference(c["evals"][name]["successes"],
                                                                      c["evals"][other]["successes"])
@@ -214,7 +216,8 @@ def report(out: Path) -> dict:
     result = {"cells": rows, "total_train_min": evidence.total_train_min(cells)}
     write_json(out / "report.json", result)
 
-    pc = evidence.rate_text
+    def pc(rate):
+        return evidence.rate_text(rate) if rate else "-"
 
     def vs(r, key):
         d = r.get(key)
@@ -225,9 +228,9 @@ def report(out: Path) -> dict:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         step = f"{r['updt_s']:.2f} s" if r["updt_s"] else "-"
-        donor = pc(r["donor_prior"]) if "donor_prior" in r else "-"
         print(f"| {r['task']} | {r['mode']} | {r['seed']} | {r['steps']} | {pc(r['recurrent'])} | "
-              f"{pc(r['cold_prior'])} | {pc(r['dropped_after_cue'])} | {pc(r['blind'])} | {donor} | "
+              f"{pc(r.get('cold_prior'))} | {pc(r.get('dropped_after_cue'))} | {pc(r.get('blind'))} | "
+              f"{pc(r.get('donor_prior'))} | "
               f"{vs(r, 'recurrent_vs_cold_prior')} | {vs(r, 'recurrent_vs_donor_prior')} | {r['chance_pc']:.0f}% | "
               f"{r['train_min']:.1f} min | {step} |")
     for r in rows:
@@ -266,6 +269,8 @@ def main(argv: list[str] | None = None) -> None:
                         "curriculum, e.g. cue_visible); the cells are named <mode>_from_<init>")
     p.add_argument("--donor-view", default=None, help="also run the donor test with this camera's frame replaced "
                    "by another episode's, and blanked (own and donor prior each)")
+    p.add_argument("--evals", default="", help=f"comma-separated evaluations to run, from {list(EVALS)} (and the "
+                   "donor test's view conditions); default all. recurrent always runs")
     p.add_argument("--eval-arg", action="append", default=[],
                    help="extra lerobot-eval argument for every evaluation (e.g. --policy.inference.action_noise_scale=0); "
                         "a cell already evaluated keeps its evaluations, so give another --out")
@@ -281,7 +286,8 @@ def main(argv: list[str] | None = None) -> None:
     for seed in (int(x) for x in a.seeds.split(",")):
         for mode in modes:
             run_cell(s, a.task, mode, seed, a.data.resolve() if a.data else None, a.msaa_samples,
-                     a.privileged_teacher, a.init_from, a.donor_view, tuple(a.eval_arg))
+                     a.privileged_teacher, a.init_from, a.donor_view, tuple(a.eval_arg),
+                     tuple(evidence.parse_list(a.evals, evals_for("head"), "evals")) if a.evals else ())
     report(out)
 
 

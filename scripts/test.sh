@@ -10,4 +10,8 @@ export MUJOCO_GL="${MUJOCO_GL:-egl}"
 # Idle OpenMP threads sleep instead of spinning: with 2 cores shared by envs, loaders and torch, spinning
 # threads slow training steps by an order of magnitude.
 export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
-exec "$ROOT/.venv/bin/python" -m pytest "$@"
+# Two workers, one test file each at a time (a file's shared fixtures are built once): most slow tests wait on
+# subprocess start-up and I/O, so the two cores overlap them. `-n 0` (or any -n of yours) overrides this.
+WORKERS=(-n 2 --dist loadfile)
+for a in "$@"; do case "$a" in -n|-n*|--numprocesses*) WORKERS=() ;; esac; done
+exec "$ROOT/.venv/bin/python" -m pytest "${WORKERS[@]}" "$@"

@@ -115,15 +115,17 @@ def test_one_tiny_bptt_cell_through_lerobot_train_and_eval(tmp_path):
     # A curriculum cell starts from that checkpoint's weights, named after both modes.
     # An --eval-arg reaches every evaluation and is kept in the cell.
     memory.main([*args[:4], "--modes", "cold", "--init-from", "bptt", *args[6:],
-                 "--eval-arg=--policy.inference.action_noise_scale=0"])
+                 "--eval-arg=--policy.inference.action_noise_scale=0", "--evals", "blind"])
     curriculum = out / "remember_side" / "cold_from_bptt" / "seed0"
     cell = json.loads((curriculum / "cell.json").read_text())
     assert cell["init_from"] == "bptt" and f"--policy.path={folder / 'train' / 'checkpoints' / 'last' / 'pretrained_model'}" \
         in cell["train"]["command"]
     assert "--policy.train_prior_mode=cold" in cell["train"]["command"]
     assert cell["eval_args"] == ["--policy.inference.action_noise_scale=0"]
+    # --evals runs only those (and recurrent, which every cell reports).
+    assert set(cell["evals"]) == {"recurrent", "blind"}
     assert all("--policy.inference.action_noise_scale=0" in (curriculum / f"eval_{name}.log").read_text().splitlines()[0]
-               for name in memory.EVALS)
+               for name in cell["evals"])
 
     # Where each episode went: the candidate the arm came closest to after the decision, beside success.
     from memory_outcomes import outcomes
