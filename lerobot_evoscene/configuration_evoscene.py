@@ -27,7 +27,7 @@ PRIOR_CARRIES = ("replace", "gated")  # see lerobot_evoscene/memory/prior_carry.
 PRIOR_SOURCES = ("own", "donor")  # see lerobot_evoscene/prior_donor.py
 TRAIN_PRIOR_MODES = ("cold", "warm", "stored", "bptt")
 TIME_SAMPLINGS = ("uniform", "beta")
-DTYPES = ("float32", "bfloat16")
+DTYPES = ("float32", "bfloat16", "mixed_bfloat16")
 KEYPOINT_ROUTES = ("prefix", "state", "both")
 EXPERT_TIME_CONDITIONINGS = ("mlp", "sinusoidal", "mlp_silu")
 KEY_FRAME_SAMPLINGS = ("fixed", "sampled")  # see lerobot_evoscene/model/key_frame_offsets.py
@@ -301,8 +301,15 @@ class EvoSceneConfig(PreTrainedConfig):
     predictor_depth: int = 2  # layers of the Scene Predictor
     pred_layer_norm: bool = True  # L_pred on per-token LayerNormed features as L_rep; False: the paper's raw L1
 
-    # --- precision ----------------------------------------------------------------------------------
-    dtype: str = "float32"  # VLM storage; the action expert always runs in float32
+    # --- precision and memory -------------------------------------------------------------------------
+    # The VLM's precision; the action expert, the flow-matching losses and the scene write-back always run in
+    # float32. "float32"; "bfloat16": VLM weights stored in bf16 (half the memory, no float32 master copy;
+    # lerobot-train then autocasts in bf16); "mixed_bfloat16": float32 weights (the optimizer updates a float32
+    # master copy) with the VLM's forward autocast to bf16.
+    dtype: str = "float32"
+    # Recompute each VLM and expert layer in the backward pass instead of keeping its activations: training
+    # memory for about a third more compute. Training only; inference is unchanged.
+    gradient_checkpointing: bool = False
 
     # --- optimizer (Appendix A: AdamW, constant lr 1e-4) --------------------------------------------
     optimizer_lr: float = 1e-4

@@ -11,6 +11,7 @@ import math
 
 import torch
 import torch.nn.functional as F
+import torch.utils.checkpoint
 from torch import nn
 from transformers import Qwen2Config
 from transformers.models.qwen2.modeling_qwen2 import (
@@ -114,13 +115,18 @@ class ActionExpert(nn.Module):
         return self.config.hidden_size
 
     def forward(self, suffix: torch.Tensor, tau: torch.Tensor, prefix_kv: list[tuple[torch.Tensor, torch.Tensor]],
-                mask: torch.Tensor, position_ids: torch.Tensor) -> torch.Tensor:
-        """suffix (B, Ls, W); tau (B,); prefix_kv: one (K, V) per expert layer; mask (B, Ls, Lp+Ls) bool."""
+                mask: torch.Tensor, position_ids: torch.Tensor, checkpoint: bool = False) -> torch.Tensor:
+        """suffix (B, Ls, W); tau (B,); prefix_kv: one (K, V) per expert layer; mask (B, Ls, Lp+Ls) bool.
+        `checkpoint`: each layer is recomputed in the backward pass (gradient checkpointing)."""
         cond = sinusoidal_time_embedding(tau, self.width, self.min_period, self.max_period)
         if self.time_mlp is not None:
             cond = self.time_mlp(cond)
         cos, sin = self.rotary(suffix, position_ids)
         h = suffix
+        checkpoint = checkpoint and torch.is_grad_enabled()
         for layer, (k, v) in zip(self.layers, prefix_kv, strict=True):
-            h = layer(h, cond, cos, sin, k, v, mask)
+            if checkpoint:
+                h = torch.utils.checkpoint.checkpoint(layer, h, cond, cos, sin, k, v, mask, use_reentrant=False)
+            else:
+                h = layer(h, cond, cos, sin, k, v, mask)
         return self.final_norm(h, cond)[0]

@@ -12,8 +12,9 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+import torch.utils.checkpoint
 from torch import nn
-from transformers import Qwen2_5_VLConfig, Qwen2_5_VLModel
+from transformers import DynamicCache, Qwen2_5_VLConfig, Qwen2_5_VLModel
 from transformers.image_utils import OPENAI_CLIP_MEAN, OPENAI_CLIP_STD
 
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
@@ -178,14 +179,17 @@ class QwenVLBackbone(nn.Module):
         return float(weight.detach().float().std())
 
     def forward_prefix(
-        self, embeds: torch.Tensor, mask: torch.Tensor, position_ids: torch.Tensor
+        self, embeds: torch.Tensor, mask: torch.Tensor, position_ids: torch.Tensor, checkpoint: bool = False
     ) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]]]:
         """Run the text model over the prefix; returns final hidden states and per-layer (K, V).
 
         `mask` is the (B, 1, L, L) additive float mask; passing it under the layer-type key skips
-        transformers' own causal-mask construction.
+        transformers' own causal-mask construction. `checkpoint`: each decoder layer is recomputed in the
+        backward pass (gradient checkpointing).
         """
         lm = self.vlm.language_model
+        if checkpoint and torch.is_grad_enabled():
+            return self._checkpointed_prefix(embeds, mask.to(embeds.dtype), position_ids)
         out = lm(
             inputs_embeds=embeds,
             attention_mask={"full_attention": mask.to(embeds.dtype)},
@@ -195,3 +199,27 @@ class QwenVLBackbone(nn.Module):
         cache = out.past_key_values
         kv = [(layer.keys, layer.values) for layer in cache.layers]
         return out.last_hidden_state, kv
+
+    def _checkpointed_prefix(self, embeds, mask, position_ids):
+        # The loop of Qwen2_5_VLTextModel.forward over its own modules, one checkpoint per decoder layer.
+        # transformers' gradient checkpointing drops the KV cache, which the action expert attends to, so each
+        # layer here fills a cache of its own and returns its (K, V): a recomputation then repeats it exactly.
+        lm = self.vlm.language_model
+        if set(lm.config.layer_types) != {"full_attention"}:
+            raise EvoSceneConfigError("gradient_checkpointing needs a backbone whose layers all use full attention.")
+        positions = position_ids[None].expand(3, *position_ids.shape)  # M-RoPE's (t, h, w) axes, all equal
+        rotary = lm.rotary_emb(embeds, positions)
+        hidden, kv = embeds, []
+        for layer in lm.layers:
+            hidden, k, v = torch.utils.checkpoint.checkpoint(_layer_with_kv, layer, hidden, mask, rotary,
+                                                             use_reentrant=False)
+            kv.append((k, v))
+        return lm.norm(hidden), kv
+
+
+def _layer_with_kv(layer: nn.Module, hidden: torch.Tensor, mask: torch.Tensor, rotary):
+    cache = DynamicCache()
+    out = layer(hidden, attention_mask=mask, position_embeddings=rotary, position_ids=None, past_key_values=cache,
+                use_cache=True)
+    own = cache.layers[layer.self_attn.layer_idx]
+    return out, own.keys, own.values

@@ -145,6 +145,19 @@ class EvoSceneModel(nn.Module):
 
         Without a scene prefix the pass is over [images, language] only and `prior` is ignored.
         """
+        if self.cfg.dtype != "mixed_bfloat16":
+            return self._encode_prefix(images, lang_tokens, lang_mask, prior)
+        # float32 weights, bf16 compute: the VLM pass runs under autocast and hands float32 on, so the expert,
+        # the flow-matching losses and the scene write-back stay in float32.
+        with torch.autocast(device_type=images[0].device.type, dtype=torch.bfloat16):
+            out = self._encode_prefix(images, lang_tokens, lang_mask, prior)
+        out.hidden = out.hidden.float()
+        out.kv = [(k.float(), v.float()) for k, v in out.kv]
+        if out.keypoints is not None:
+            out.keypoints = out.keypoints.float()
+        return out
+
+    def _encode_prefix(self, images, lang_tokens, lang_mask, prior) -> PrefixOutput:
         img = self.backbone.embed_images(images)
         keypoints = self.keypoints(images) if self.keypoints is not None else None
         if keypoints is not None and self.keypoints.to_prefix:
@@ -166,8 +179,12 @@ class EvoSceneModel(nn.Module):
         # LingBot-VLA's `embed_prefix` / `forward` (lingbotvla/models/vla/pi0/modeling_lingbot_vla.py:
         # `position_ids = cumsum(pad_masks) - 1`), so its VLM weights see the positions they were trained with.
         position_ids = torch.cumsum(valid.long(), dim=1) - 1
-        hidden, kv = self.backbone.forward_prefix(embeds, mask, position_ids)
+        hidden, kv = self.backbone.forward_prefix(embeds, mask, position_ids, checkpoint=self._checkpointing)
         return PrefixOutput(layout=layout, kv=kv, valid=valid, hidden=hidden, keypoints=keypoints)
+
+    @property
+    def _checkpointing(self) -> bool:
+        return self.cfg.gradient_checkpointing and self.training
 
     # --- expert ------------------------------------------------------------------------------------
     def velocity(self, prefix: PrefixOutput, state: torch.Tensor, scene_t: torch.Tensor, actions_t: torch.Tensor,
@@ -199,7 +216,7 @@ class EvoSceneModel(nn.Module):
             n_valid = prefix.valid.sum(dim=1, keepdim=True)
             position_ids = n_valid + torch.arange(suffix.shape[1], device=suffix.device)[None]
             kv = [(prefix.kv[i][0].float(), prefix.kv[i][1].float()) for i in self.expert_layer_map]
-            h = self.expert(suffix, tau.float(), kv, mask, position_ids)
+            h = self.expert(suffix, tau.float(), kv, mask, position_ids, checkpoint=self._checkpointing)
             v_scene = self.scene_out(h[:, 1 : 1 + k * n]).reshape(b, k, n, d)
             v_actions = self.action_out(h[:, 1 + k * n :])
         return v_actions, v_scene
