@@ -36,10 +36,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
 from train_log import LOG  # noqa: E402
+from train_log import losses as train_losses  # noqa: E402
 
 from lerobot_evoscene.tools.lerobot_scripts import BIN, SCRIPT_ENV, run_side_by_side, run_timed, suite_eval_command  # noqa: E402,E501
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
-from lerobot_evoscene.tools.success_stats import sign_test_p  # noqa: E402
+from lerobot_evoscene.tools.success_stats import holm_adjust, sign_test_p  # noqa: E402
 
 CONFIGS = REPO / "policy_configs"
 CHUNK, EXECUTED = 16, 4  # every row: 16-step chunks, 4 executed per call (episodes are 17-60 steps)
@@ -72,12 +73,17 @@ ROWS: dict[str, Row] = {
         f"--policy.n_action_steps={EXECUTED}", "--policy.dim_model=128", "--policy.n_heads=4",
         "--policy.dim_feedforward=512", "--policy.n_encoder_layers=1", "--policy.n_vae_encoder_layers=1"),
         note="LeRobot ACT, random-init ResNet-18 (its cost floor: benchmarks/peer_sizing.py)"),
+    # LeRobot's defaults but for the sizes the CPU budget sets: two observation steps, every frame sampled
+    # (drop_n_last_frames defaults to 7, which never samples the final approach of a 17-frame reach episode),
+    # down_dims 128/256/512, whose step costs what 32/64/128 costs (the ResNet dominates; 256/512/1024 costs
+    # 1.6x more per step: benchmarks/results/peer_sizing_diffusion_cpu.json).
     "diffusion": Row(policy_type="diffusion", train_args=(
         "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",
-        "--policy.down_dims=[32,64,128]", "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=10",
-        "--policy.crop_shape=[84,84]", "--policy.use_separate_rgb_encoder_per_camera=false", "--policy.n_obs_steps=1",
-        f"--policy.horizon={CHUNK}", f"--policy.n_action_steps={EXECUTED}"),
-        note="LeRobot Diffusion Policy, random-init ResNet-18 with GroupNorm, 10-step DDIM, one observation step"),
+        "--policy.down_dims=[128,256,512]", "--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=10",
+        "--policy.crop_shape=[84,84]", "--policy.use_separate_rgb_encoder_per_camera=false", "--policy.n_obs_steps=2",
+        "--policy.drop_n_last_frames=0", f"--policy.horizon={CHUNK}", f"--policy.n_action_steps={EXECUTED}"),
+        note="LeRobot Diffusion Policy, random-init ResNet-18 with GroupNorm, 10-step DDIM, two observation steps, "
+             "every frame sampled"),
 }
 
 
@@ -131,6 +137,7 @@ CONDITION_TITLES = {"trained": "0%", "dropout25": "25% per view and step", "drop
                     "blind_after_first": "every view after the first re-observation", "blind": "every view"}
 DONOR_PAIRS = {"all views": ("trained", "donor"), "view replaced": ("own_view_replaced", "donor_view_replaced"),
                "view blanked": ("own_view_blanked", "donor_view_blanked")}
+LOG_FREQ = 25  # steps per logged loss: the training curve each cell keeps
 CELL_BUDGET_MIN = 30.0  # the training budget of one cell on this machine; the report flags a cell past it
 SIDE_BY_SIDE = 4  # lerobot-evals at once: each renders on one thread; more only queue for the two cores
 
@@ -166,7 +173,8 @@ def record(s: Settings, name: str) -> Path:
 
 def train_args(s: Settings, row: Row, data: Path, name: str, seed: int, out: Path) -> list:
     args = [f"--dataset.repo_id=local/{name}", f"--dataset.root={data}", f"--output_dir={out}", f"--steps={s.steps}",
-            f"--batch_size={s.batch_size}", f"--save_freq={s.steps}", f"--seed={seed}", "--wandb.enable=false"]
+            f"--batch_size={s.batch_size}", f"--save_freq={s.steps}", f"--seed={seed}", "--wandb.enable=false",
+            f"--log_freq={LOG_FREQ}"]
     if row.preset:
         args = [f"--config_path={CONFIGS / row.preset}", *args, f"--policy.chunk_size={CHUNK}",
                 f"--policy.n_action_steps={EXECUTED}"]
@@ -228,7 +236,8 @@ def train_once(s: Settings, row: Row, data: Path, name: str, seed: int, train_di
     info = {"train_wall_s": round(wall, 1), "command": "lerobot-train " + " ".join(str(a) for a in args),
             "updt_s": round(statistics.mean(u for u, _ in windows), 4) if windows else None,
             "data_s": round(statistics.mean(d for _, d in windows), 4) if windows else None,
-            "params": checkpoint_params(train_dir / "checkpoints" / "last" / "pretrained_model")}
+            "params": checkpoint_params(train_dir / "checkpoints" / "last" / "pretrained_model"),
+            "loss_by_step": train_losses(log.read_text(), LOG_FREQ)}
     write_json(timing, info)
     return info
 
@@ -353,9 +362,15 @@ def report(out: Path, baseline: str = "baseline") -> dict:
         if donor:
             entry["donor"] = {"view": c.get("donor_view"), **donor}
         rows.append(entry)
+    # One family per printed table: the rows against the baseline, the rows against their checkpoint's row, the
+    # donor tests.
+    holm_family([r["vs_baseline"] for r in rows if "vs_baseline" in r])
+    holm_family([d for r in rows if "vs_checkpoint_row" in r for k, d in r["vs_checkpoint_row"].items() if k != "row"])
+    holm_family([r["donor"][name]["own_vs_donor"] for r in rows if "donor" in r for name in DONOR_PAIRS
+                 if name in r["donor"]])
     result = {"cells": rows, "total_train_min": total_train_min(c for c in cells if not ROWS[c["row"]].eval_of)}
     write_json(out / "report.json", result)
-    print("| task | row | seed | success (95% Wilson) | every view dropped | chance | vs baseline (won/lost, p) "
+    print("| task | row | seed | success (95% Wilson) | every view dropped | chance | vs baseline (won/lost, p, Holm) "
           "| training | step |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
@@ -386,11 +401,21 @@ def rate_text(r: dict) -> str:
 
 
 def paired_text(d: dict, digits: int = 2) -> str:
-    """A paired_difference as the tables print it: '+8 pts (7/3, p=0.34)'; a p below the printed precision as
-    'p<0.01' rather than 'p=0.00'."""
-    p, floor = d["sign_test_p"], 10.0 ** -digits
-    p_text = f"p<{floor:.{digits}f}" if p < floor / 2 else f"p={p:.{digits}f}"
-    return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, {p_text})"
+    """A paired_difference as the tables print it: '+8 pts (7/3, p=0.34, Holm=1.00)', with the Holm-corrected p of
+    its table's family when it has one; a p below the printed precision as 'p<0.01' rather than 'p=0.00'."""
+    floor = 10.0 ** -digits
+
+    def p_text(p: float) -> str:
+        return f"<{floor:.{digits}f}" if p < floor / 2 else f"={p:.{digits}f}"
+
+    holm = f", Holm{p_text(d['holm_p'])}" if "holm_p" in d else ""
+    return f"{d['diff_pc']:+.0f} pts ({d['won']}/{d['lost']}, p{p_text(d['sign_test_p'])}{holm})"
+
+
+def holm_family(diffs: list[dict]) -> None:
+    """Adds `holm_p` to each paired_difference of one printed table (one family of comparisons)."""
+    for d, p in zip(diffs, holm_adjust([d["sign_test_p"] for d in diffs])):
+        d["holm_p"] = round(p, 4)
 
 
 def _print_dropout_and_donor(rows: list[dict]) -> None:
@@ -406,7 +431,7 @@ def _print_dropout_and_donor(rows: list[dict]) -> None:
     donors = [r for r in rows if "donor" in r]
     if donors:
         print("\nprior-content (donor) test, success (95% Wilson):")
-        print("| task | row | seed | views | own prior | donor prior | own - donor (won/lost, p) |")
+        print("| task | row | seed | views | own prior | donor prior | own - donor (won/lost, p, Holm) |")
         print("|---|---|---|---|---|---|---|")
         for r in donors:
             for name in DONOR_PAIRS:

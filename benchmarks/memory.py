@@ -213,6 +213,9 @@ def report(out: Path) -> dict:
             entry[f"{name}_vs_{other}"] = evidence.paired_difference(c["evals"][name]["successes"],
                                                                      c["evals"][other]["successes"])
         rows.append(entry)
+    # One family of comparisons per printed table: the main table's two columns, the donor-view table.
+    evidence.holm_family([r[f"{n}_vs_{o}"] for r in rows for n, o in PAIRS if f"{n}_vs_{o}" in r])
+    evidence.holm_family([r[f"{n}_vs_{o}"] for r in rows for n, o in DONOR_VIEW_PAIRS if f"{n}_vs_{o}" in r])
     result = {"cells": rows, "total_train_min": evidence.total_train_min(cells)}
     write_json(out / "report.json", result)
 
@@ -224,7 +227,7 @@ def report(out: Path) -> dict:
         return evidence.paired_text(d, digits=3) if d else "-"
 
     print("| task | training prior | seed | steps | recurrent | cold prior | views dropped after cue | all views "
-          "dropped | donor prior | recurrent - cold (won/lost, p) | recurrent - donor | chance | training | step |")
+          "dropped | donor prior | recurrent - cold (won/lost, p, Holm) | recurrent - donor | chance | training | step |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         step = f"{r['updt_s']:.2f} s" if r["updt_s"] else "-"

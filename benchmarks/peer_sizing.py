@@ -34,6 +34,10 @@ CANDIDATES: dict[str, tuple[str, dict]] = {
     "diffusion, down_dims 32/64/128, crop 84, 2 obs steps": ("diffusion", dict(n_obs_steps=2)),
     "diffusion, down_dims 32/64/128, crop 64, 2 obs steps": ("diffusion", dict(crop_shape=(64, 64), n_obs_steps=2)),
     "diffusion, down_dims 32/64/128, crop 84, 1 obs step (evidence row)": ("diffusion", {}),
+    "diffusion, down_dims 128/256/512, crop 84, 2 obs steps": ("diffusion", dict(down_dims=(128, 256, 512),
+                                                                                 n_obs_steps=2)),
+    "diffusion, down_dims 256/512/1024, crop 84, 2 obs steps": ("diffusion", dict(down_dims=(256, 512, 1024),
+                                                                                  n_obs_steps=2)),
 }
 
 
@@ -52,9 +56,11 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rounds", type=int, default=8)
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--only", default="", help="time only the candidates whose name contains this (EvoScene always)")
     a = p.parse_args(argv)
     steppers = {"evoscene tiny (no heads)": Stepper(cost_table.build("evoscene"))}
-    steppers.update({name: Stepper(cost_table.build(row, extra)) for name, (row, extra) in CANDIDATES.items()})
+    steppers.update({name: Stepper(cost_table.build(row, extra)) for name, (row, extra) in CANDIDATES.items()
+                     if a.only in name})
     times = {name: [] for name in steppers}
     for r in range(a.rounds + 1):
         for name, s in steppers.items():

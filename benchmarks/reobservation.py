@@ -178,6 +178,8 @@ def main(argv: list[str] | None = None) -> None:
             row["recurrent_vs_cold_prior"] = paired(f"{v}_every{n}_cold_prior", f"{v}_every{n}_trained")
     for n in intervals:
         table[f"sampled_every{n}"]["vs_fixed"] = paired(f"fixed_every{n}_trained", f"sampled_every{n}_trained")
+    evidence.holm_family([d for r in table.values() for d in (r.get("recurrent_vs_cold_prior"), r.get("vs_fixed"))
+                          if d])  # the table's comparisons, one family
     result = {"task": args.task, "randomized": args.randomized, "data": str(args.data), "steps": args.steps,
               "batch_size": args.batch_size, "eval_seed": args.eval_seed, "chance": make_task(args.task).chance,
               "variants": {v: {"note": r.note, "train": train[v]} for v, r in VARIANTS.items()},

@@ -132,13 +132,17 @@ def main(argv: list[str] | None = None) -> None:
 
 def print_table(summary: dict) -> None:
     """The off / on table, with on against off paired over the same episodes (sign test)."""
-    print(f"| condition | re-planning off | on (threshold {summary['threshold']:.3f}) | on - off (won/lost, p) | "
+    print(f"| condition | re-planning off | on (threshold {summary['threshold']:.3f}) | on - off (won/lost, p, Holm) | "
           "re-plans | mismatch median / 90% |")
     print("|---|---|---|---|---|---|")
+    diffs = {name: evidence.paired_difference(summary["results"][f"{name}/on"]["successes"],
+                                              summary["results"][f"{name}/off"]["successes"])
+             for name in summary["conditions"]}
+    evidence.holm_family(list(diffs.values()))
     for name in summary["conditions"]:
         off, on = summary["results"][f"{name}/off"], summary["results"][f"{name}/on"]
         cal = summary["calibration"][name]
-        d = evidence.paired_difference(on["successes"], off["successes"])
+        d = diffs[name]
         print(f"| {name} | {evidence.rate_text(off)} | {evidence.rate_text(on)} | {evidence.paired_text(d)} | "
               f"{on['replans']} | "
               f"{cal['median']:.3f} / {cal['q90']:.3f} |")

@@ -10,6 +10,13 @@ import subprocess
 import sys
 
 LOG = re.compile(r"updt_s:([0-9.]+) data_s:([0-9.]+)")
+LOSS = re.compile(r" step:\S+ .*? loss:([0-9.]+)")
+
+
+def losses(log: str, log_freq: int) -> dict[int, float]:
+    """{step: loss} of every window lerobot-train logged, one line each `log_freq` steps. The steps are counted,
+    not read: the log prints 1050 as "1K"."""
+    return {(i + 1) * log_freq: float(v) for i, v in enumerate(LOSS.findall(log))}
 
 
 def run_lerobot_train(args: list[str], threads: int) -> tuple[list[str], str]:

@@ -91,7 +91,9 @@ def test_report_tables_camera_dropout_against_the_baseline_and_own_against_donor
     assert "vs_baseline" not in by_row["baseline"]["camera_dropout"]["dropout25"]
     donor = by_row["prior"]["donor"]
     assert donor["all views"]["own_vs_donor"]["won"] == 1 and donor["all views"]["own_vs_donor"]["lost"] == 0
-    assert donor["view replaced"]["own_vs_donor"] == {"diff_pc": 50.0, "won": 3, "lost": 1, "sign_test_p": 0.625}
+    # The donor table's two comparisons are one family: all views p=1.0 keeps 1.0, view replaced 0.625 -> 1.0.
+    assert donor["view replaced"]["own_vs_donor"] == {"diff_pc": 50.0, "won": 3, "lost": 1, "sign_test_p": 0.625,
+                                                      "holm_p": 1.0}
     assert "view blanked" not in donor and "donor" not in by_row["baseline"]
 
 
@@ -113,12 +115,12 @@ def test_report_pairs_each_row_with_the_baseline_on_the_same_episodes(tmp_path):
     r = evidence.report(tmp_path)
     by_row = {c["row"]: c for c in r["cells"]}
     assert "vs_baseline" not in by_row["baseline"]
-    assert by_row["geo"]["vs_baseline"] == {"diff_pc": 25.0, "won": 2, "lost": 1, "sign_test_p": 1.0}
+    assert by_row["geo"]["vs_baseline"] == {"diff_pc": 25.0, "won": 2, "lost": 1, "sign_test_p": 1.0, "holm_p": 1.0}
     assert by_row["prior"]["vs_baseline"]["won"] == 2 and by_row["prior"]["vs_baseline"]["lost"] == 0
     # The prior row is also paired with the row whose checkpoint it evaluates (geo), condition by condition.
     assert by_row["prior"]["vs_checkpoint_row"]["row"] == "geo"
     assert by_row["prior"]["vs_checkpoint_row"]["trained"] == {"diff_pc": 25.0, "won": 1, "lost": 0,
-                                                               "sign_test_p": 1.0}
+                                                               "sign_test_p": 1.0, "holm_p": 1.0}
     assert "vs_checkpoint_row" not in by_row["geo"]
     assert r["total_train_min"] == 2.0  # the prior row trains nothing
     assert not any(c["over_budget"] for c in r["cells"])
@@ -170,3 +172,34 @@ def test_a_paired_difference_prints_a_p_below_its_precision_as_a_bound():
     assert evidence.paired_text(d) == "+40 pts (20/0, p<0.01)"
     assert evidence.paired_text(d, digits=3) == "+40 pts (20/0, p<0.001)"
     assert evidence.paired_text({**d, "sign_test_p": 0.3438}) == "+40 pts (20/0, p=0.34)"
+
+
+def test_holm_correction_steps_down_and_stays_monotone():
+    from lerobot_evoscene.tools.success_stats import holm_adjust
+
+    # Sorted: 0.005 x4 = 0.02, 0.01 x3 = 0.03, 0.03 x2 = 0.06, 0.04 x1 = 0.04 -> 0.06 (never below a smaller p's).
+    assert holm_adjust([0.01, 0.04, 0.03, 0.005]) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert holm_adjust([0.5, 0.9]) == [1.0, 1.0] and holm_adjust([]) == []
+
+
+def test_every_table_of_paired_comparisons_prints_holm_corrected_p(tmp_path, capsys):
+    _cell(tmp_path, "baseline", [False] * 20)
+    _cell(tmp_path, "geo", [True] * 12 + [False] * 8)
+    _cell(tmp_path, "act", [True] * 3 + [False] * 17)
+    by_row = {c["row"]: c for c in evidence.report(tmp_path)["cells"]}
+    geo, act = by_row["geo"]["vs_baseline"], by_row["act"]["vs_baseline"]
+    # A family of two: the smaller p doubles, the larger stays (it is not below the first's correction).
+    assert geo["holm_p"] == pytest.approx(min(1.0, 2 * geo["sign_test_p"]), abs=1e-4)
+    assert act["holm_p"] == pytest.approx(max(act["sign_test_p"], geo["holm_p"]), abs=1e-4)
+    out = capsys.readouterr().out
+    assert "vs baseline (won/lost, p, Holm)" in out and "+60 pts (12/0, p<0.01, Holm<0.01)" in out
+
+
+def test_the_training_curve_is_read_from_the_log_by_window_count():
+    from train_log import losses
+
+    lines = [f"INFO ot_train.py:641 step:{s} smpl:8 ep:1 epch:0.1 loss:{v} grdn:1.0 lr:1e-4 updt_s:0.5 data_s:0.0"
+             for s, v in (("975", 0.5), ("1K", 0.4), ("1K", 0.3))]
+    assert losses("\n".join(["noise", *lines]), 25) == {25: 0.5, 50: 0.4, 75: 0.3}
+    diffusion = evidence.ROWS["diffusion"].train_args
+    assert "--policy.drop_n_last_frames=0" in diffusion and "--policy.n_obs_steps=2" in diffusion

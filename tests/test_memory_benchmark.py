@@ -70,7 +70,7 @@ def test_report_pairs_own_and_donor_prior_under_a_replaced_view(tmp_path):
         "own_view_replaced": [True, True, False, False], "donor_view_replaced": [False, False, False, True]})
     (c,) = memory.report(tmp_path)["cells"]
     assert c["own_view_replaced_vs_donor_view_replaced"] == {"diff_pc": 25.0, "won": 2, "lost": 1,
-                                                             "sign_test_p": 1.0}
+                                                             "sign_test_p": 1.0, "holm_p": 1.0}
     assert c["donor_view"] == "external" and "own_view_blanked_vs_donor_view_blanked" not in c
 
 
@@ -79,8 +79,9 @@ def test_report_pairs_recurrent_with_cold_prior_on_the_same_episodes(tmp_path):
     r = memory.report(tmp_path)
     (c,) = r["cells"]
     assert c["recurrent"]["pc"] == 75.0 and c["cold_prior"]["pc"] == 50.0 and c["chance_pc"] == 50.0
-    assert c["recurrent_vs_cold_prior"] == {"diff_pc": 25.0, "won": 2, "lost": 1, "sign_test_p": 1.0}
-    assert c["recurrent_vs_donor_prior"] == {"diff_pc": 0.0, "won": 0, "lost": 0, "sign_test_p": 1.0}
+    # The main table's comparisons are one family (Holm): both p=1.0 stay 1.0.
+    assert c["recurrent_vs_cold_prior"] == {"diff_pc": 25.0, "won": 2, "lost": 1, "sign_test_p": 1.0, "holm_p": 1.0}
+    assert c["recurrent_vs_donor_prior"] == {"diff_pc": 0.0, "won": 0, "lost": 0, "sign_test_p": 1.0, "holm_p": 1.0}
     # The cue of each episode is replayed from its seed: every episode is counted under its own cue.
     assert sum(int(v.split("/")[1]) for v in c["recurrent_by_cue"].values()) == 4
     assert sum(int(v.split("/")[0]) for v in c["recurrent_by_cue"].values()) == 3
@@ -92,7 +93,7 @@ def test_report_names_a_sign_test_below_its_printed_precision(tmp_path, capsys):
     _cell(tmp_path, "bptt", [True] * 20, [False] * 20)
     r = memory.report(tmp_path)
     assert r["cells"][0]["recurrent_vs_cold_prior"]["sign_test_p"] < 1e-5
-    assert "+100 pts (20/0, p<0.001)" in capsys.readouterr().out
+    assert "+100 pts (20/0, p<0.001, Holm<0.001)" in capsys.readouterr().out
 
 
 @pytest.mark.slow

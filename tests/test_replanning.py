@@ -2,6 +2,9 @@
 inside the executed horizon, keeps the chunk when the observation agrees, and re-plans from the predicted scene
 at the step it checked when it does not."""
 
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 from helpers import fixed_noise, make_batch, tiny_config
@@ -80,3 +83,16 @@ def test_a_replanned_chunk_is_the_chunk_a_fresh_call_would_plan():
     fresh = p.predict_action_chunk(make_batch(p.config, b=2, seed=3, with_actions=False), noise=fixed_noise(p, 2),
                                    executed_steps=3)
     torch.testing.assert_close(low[3], fresh[:, 0])
+
+
+def test_the_replanning_table_prints_holm_corrected_p(capsys):
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    import replanning
+
+    runs = {f"{c}/{m}": {"successes": s, "pc": 50.0, "wilson_95_pc": [10.0, 90.0], "replans": 0}
+            for c in ("event", "static") for m, s in (("off", [False] * 10), ("on", [True] * 10))}
+    replanning.print_table({"threshold": 0.5, "conditions": {"event": [], "static": []}, "results": runs,
+                            "calibration": {c: {"median": 0.1, "q90": 0.2} for c in ("event", "static")},
+                            "wall_min": 1.0})
+    out = capsys.readouterr().out
+    assert "on - off (won/lost, p, Holm)" in out and out.count("+100 pts (10/0, p<0.01, Holm<0.01)") == 2

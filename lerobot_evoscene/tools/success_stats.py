@@ -1,5 +1,6 @@
 """Success rates with their uncertainty: a suite result is reported as k/n with a 95% Wilson interval, and two
-runs on the same episodes are compared by an exact sign test over the episodes where they differ."""
+runs on the same episodes are compared by an exact sign test over the episodes where they differ; a table of
+several such comparisons also gives Holm-corrected p-values."""
 
 from __future__ import annotations
 
@@ -39,3 +40,15 @@ def sign_test_p(wins: int, losses: int) -> float:
         return 1.0
     k = min(wins, losses)
     return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
+
+
+def holm_adjust(p_values: list[float]) -> list[float]:
+    """Holm's step-down correction of a family of p-values, in their order: the i-th smallest is multiplied by
+    (m - i), made monotone and capped at 1. It controls the family-wise error rate without assuming independence."""
+    m = len(p_values)
+    order = sorted(range(m), key=lambda i: p_values[i])
+    adjusted, running = [0.0] * m, 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p_values[i]))
+        adjusted[i] = running
+    return adjusted
