@@ -14,8 +14,8 @@ def test_peer_sizes_come_from_the_evidence_rows():
     assert act.config.pretrained_backbone_weights is None and act.config.chunk_size == cost_table.CHUNK
     assert act.config.dim_model == 128 and act.config.n_encoder_layers == 1
     diffusion = cost_table.build("diffusion")
-    assert tuple(diffusion.config.down_dims) == (32, 64, 128) and diffusion.config.crop_shape == (84, 84)
-    assert diffusion.config.n_obs_steps == 1
+    assert tuple(diffusion.config.down_dims) == (128, 256, 512) and diffusion.config.crop_shape == (84, 84)
+    assert diffusion.config.n_obs_steps == 2 and diffusion.config.drop_n_last_frames == 0
     assert diffusion.config.noise_scheduler_type == "DDIM" and diffusion.config.num_inference_steps == 10
 
 
