@@ -133,6 +133,11 @@ class MemoryConfig:
     # carried: 0 integrates from the noise's mean, a write-back that is a function of the prefix alone
     # (docs/notebook/memory.md, variant 14). Training's flow-matching noise is not scaled.
     scene_noise_scale: float = 1.0
+    # Views lost in training (memory/lost_views.py), on the policy's inputs only: each view of a training call
+    # blanked with `train_view_dropout`; and with `train_views_lost` a call sees no view at all where its prior
+    # was carried from a call that saw them (bptt's later calls; a warm or stored prior). 0: off.
+    train_view_dropout: float = 0.0
+    train_views_lost: float = 0.0
 
 
 @dataclass
@@ -520,6 +525,16 @@ class EvoSceneConfig(PreTrainedConfig):
                 f"`memory.prior_carry`=\"gated\" learns its gate from a loss on a carried prior, which "
                 f"train_prior_mode={self.train_prior_mode!r} never differentiates; the gate would stay at its "
                 "initial value. Train it with train_prior_mode=\"bptt\" or \"warm\"."
+            )
+        for name in ("train_view_dropout", "train_views_lost"):
+            if not 0.0 <= getattr(m, name) <= 1.0:
+                raise EvoSceneConfigError(f"`memory.{name}` is a probability in [0, 1] (0: off), got "
+                                          f"{getattr(m, name)}.")
+        if m.train_views_lost and self.train_prior_mode not in ("warm", "stored", "bptt"):
+            raise EvoSceneConfigError(
+                f"`memory.train_views_lost`={m.train_views_lost} blinds calls whose prior was carried from a call "
+                f"that saw, but train_prior_mode={self.train_prior_mode!r} carries none; use \"bptt\", \"warm\" or "
+                "\"stored\", or memory.train_view_dropout for blanking without a carried prior."
             )
         if m.scene_noise_scale < 0:
             raise EvoSceneConfigError(f"`memory.scene_noise_scale` must be >= 0 (1.0: the paper's draw; 0: the "

@@ -22,6 +22,7 @@ from torch import Tensor, nn
 from lerobot_evoscene.checkpoint_checks import EvoSceneCheckpointError, check_trained_with, trained_with
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
 from lerobot_evoscene.memory.prior_carry import PRIOR_CARRY_INIT_KEEP
+from lerobot_evoscene.memory.lost_views import blank_views, lost_view_mask, normal_to_uniform
 from lerobot_evoscene.memory.scene_prior_store import STORE_FILE, ScenePriorStore
 from lerobot_evoscene.memory.truncated_bptt import split_calls, write_back
 from lerobot_evoscene.model.augmentation import random_shift, shift_offsets
@@ -170,9 +171,10 @@ class EvoScenePolicy(PreTrainedPolicy):
         self._train_noise = SampleNoise(seed)
 
     def _draw_training_noise(self, batch: dict, b: int, device, scene_frames: int, shift_views: int = 0,
-                             key_frames: bool = False):
-        """τ's uniform, action and scene noises, (with `shift_views`) (B, V, 2) normals for random shifts and
-        (with `key_frames`) each row's sampled key-frame offsets (B, K); None for what was not asked."""
+                             key_frames: bool = False, lost_views: int = 0):
+        """τ's uniform, action and scene noises, (with `shift_views`) (B, V, 2) normals for random shifts,
+        (with `key_frames`) each row's sampled key-frame offsets (B, K) and (with `lost_views`) (B, V) uniforms
+        for view blanking; None for what was not asked."""
         index = batch.get("index")
         index = index.reshape(-1).cpu() if torch.is_tensor(index) and index.numel() == b else torch.arange(b)
         cfg = self.config
@@ -182,16 +184,30 @@ class EvoScenePolicy(PreTrainedPolicy):
             shapes.append((shift_views, 2))
         if key_frames:
             shapes.append((cfg.chunk_size,))
+        if lost_views:
+            shapes.append((lost_views,))
         u, draws = self._train_noise.draw(index, device, shapes)
         a_noise, z_noise, rest = draws[0], draws[1], draws[2:]
         shift = rest.pop(0) if shift_views else None
         offsets = sampled_offsets(rest.pop(0), cfg.num_key_frames) if key_frames else None
-        return u, a_noise, z_noise, shift, offsets
+        view_u = normal_to_uniform(rest.pop(0)) if lost_views else None
+        return u, a_noise, z_noise, shift, offsets, view_u
+
+    def _views_lost(self, batch: dict, b: int, device, carried: Tensor) -> Tensor | None:
+        """(B,) rows whose call sees no view (memory.train_views_lost), among the rows whose prior was carried
+        from a call that saw; one keyed draw per sample, like the training noise. None when off."""
+        p = self.config.memory.train_views_lost
+        if not (p and self.training):
+            return None
+        index = batch.get("index")
+        index = index.reshape(-1).cpu() if torch.is_tensor(index) and index.numel() == b else torch.arange(b)
+        _, (x,) = self._train_noise.draw(index, device, [(1,)])
+        return (normal_to_uniform(x[:, 0]) < p) & carried.to(device)
 
     def _write_back_noise(self, batch: dict, b: int, device) -> tuple[Tensor, Tensor]:
         """The training noises a written-back scene is integrated from (warm prior, BPTT): the sample's action
         and scene noise, the scene's scaled by memory.scene_noise_scale as at inference."""
-        _, a_noise, z_noise, _, _ = self._draw_training_noise(batch, b, device, self.model.num_scene_frames)
+        _, a_noise, z_noise, _, _, _ = self._draw_training_noise(batch, b, device, self.model.num_scene_frames)
         return a_noise, z_noise * self.config.memory.scene_noise_scale
 
     def _sample(self, inp: ModelInputs, prior: Tensor, noise=None, recompute_prefix: bool = False,
@@ -332,14 +348,21 @@ class EvoScenePolicy(PreTrainedPolicy):
     def _training_prior(self, inp: ModelInputs, batch: dict | None = None,
                         frame_keys: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, dict]:
         """The prior a training chunk starts from; `frame_keys`: the stored mode's (index, episode), if read."""
+        prior, logs, _ = self._carried_training_prior(inp, batch, frame_keys)
+        return prior, logs
+
+    def _carried_training_prior(self, inp: ModelInputs, batch: dict | None = None,
+                                frame_keys: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, dict, Tensor]:
+        """_training_prior, and (B,) the rows whose prior was carried from an earlier call rather than cold."""
         b = inp.batch_size
         cold = self.model.first_chunk_prior(b)
+        none = torch.zeros(b, dtype=torch.bool, device=inp.state.device)
         if self.config.train_prior_mode == "stored":
             index, episode = frame_keys if frame_keys is not None else self._frame_keys(batch, b)
             prior, hit = self._prior_store.lookup(index, episode, self.config.warm_prior_period, cold)
-            return prior, {"stored_prior": hit.float().mean().item()}
+            return prior, {"stored_prior": hit.float().mean().item()}, hit.to(none.device)
         if self.config.train_prior_mode != "warm" or inp.prev_images is None:
-            return cold, {}
+            return cold, {}, none
         # Warm prior: run the deployed path (no grad) on frame t-P; the first chunk of an episode stays cold.
         prev = ModelInputs(images=inp.prev_images, state=inp.prev_state, lang_tokens=inp.lang_tokens,
                            lang_mask=inp.lang_mask)
@@ -347,7 +370,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         with torch.no_grad():
             _, scene = self._sample(prev, cold, noise=noise)
         warm = self.model.carry(cold, scene[:, self.handed_on_key_frame])
-        return torch.where(inp.prev_is_pad[:, None, None], cold, warm), {}
+        return torch.where(inp.prev_is_pad[:, None, None], cold, warm), {}, ~inp.prev_is_pad.to(none.device)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         if self.config.train_prior_mode == "bptt":
@@ -356,8 +379,9 @@ class EvoScenePolicy(PreTrainedPolicy):
             inp = self._inputs(batch, training=True)
             stored = self.config.train_prior_mode == "stored"
             keys = self._frame_keys(batch, inp.batch_size) if stored else None
-            prior, prior_logs = self._training_prior(inp, batch, keys)
-            per_sample, logs, _, z0 = self.chunk_loss(batch, inp, prior)
+            prior, prior_logs, carried = self._carried_training_prior(inp, batch, keys)
+            views_lost = self._views_lost(batch, inp.batch_size, inp.state.device, carried)
+            per_sample, logs, _, z0 = self.chunk_loss(batch, inp, prior, views_lost)
             logs.update(prior_logs)
             if stored and self.training:
                 # What this chunk hands on after P actions: its scene target at that key frame.
@@ -379,10 +403,12 @@ class EvoScenePolicy(PreTrainedPolicy):
         prior, hit = self._prior_store.lookup(index, episode, cfg.warm_prior_period, self.model.first_chunk_prior(b))
         total = weight = 0.0
         logs: dict[str, float] = {}
+        # Rows whose calls after the first see no view: what they act on past the first call is what it carried.
+        later_lost = self._views_lost(calls[0][0], b, inp.state.device, torch.ones(b, dtype=torch.bool))
         for i, (call, valid) in enumerate(calls):
             if i:
                 inp = self._inputs(call, training=True)
-            per_sample, call_logs, prefix, _ = self.chunk_loss(call, inp, prior)
+            per_sample, call_logs, prefix, _ = self.chunk_loss(call, inp, prior, later_lost if i else None)
             keep = valid.to(per_sample.device, per_sample.dtype)  # calls past the episode end carry no loss
             total, weight = total + per_sample * keep, weight + keep
             for k, v in call_logs.items():
@@ -403,18 +429,26 @@ class EvoScenePolicy(PreTrainedPolicy):
         """Key frame of the scene a chunk hands to the next control call, P = n_action_steps actions later."""
         return self._scene_state.key_frame_index(self.config.warm_prior_period)
 
-    def chunk_loss(self, batch: dict, inp: ModelInputs, prior: Tensor | None):
+    def chunk_loss(self, batch: dict, inp: ModelInputs, prior: Tensor | None, views_lost: Tensor | None = None):
         """One control call's training loss from `prior`: the per-sample (B,) loss, its logs, the prefix pass (a
-        write-back that keeps its graph starts from it) and the scene target z_0 (B, K, N_prior, D)."""
+        write-back that keeps its graph starts from it) and the scene target z_0 (B, K, N_prior, D).
+        `views_lost` (B,) bool: rows whose call sees no view (memory/lost_views.py)."""
         cfg = self.config
         b, device = inp.batch_size, inp.state.device
         pad = cfg.scratch.random_shift_px
         sampled = cfg.key_frame_sampling == "sampled"
-        u, a_noise, z_noise, shift, offsets = self._draw_training_noise(
+        dropout = cfg.memory.train_view_dropout if self.training else 0.0
+        u, a_noise, z_noise, shift, offsets, view_u = self._draw_training_noise(
             batch, b, device, self.model.num_scene_frames, shift_views=len(inp.images) if pad else 0,
-            key_frames=sampled)
+            key_frames=sampled, lost_views=len(inp.images) if dropout else 0)
         images = random_shift(inp.images, pad, shift_offsets(shift, pad)) if pad else inp.images
-        prefix = self.model.encode_prefix(images, inp.lang_tokens, inp.lang_mask, prior)
+        lost = None
+        if dropout or views_lost is not None:
+            lost = lost_view_mask(view_u if view_u is not None else torch.ones(b, len(images), device=device),
+                                  dropout, views_lost)
+        blanked = lost is not None and bool(lost.any())
+        prefix = self.model.encode_prefix(blank_views(images, lost) if blanked else images, inp.lang_tokens,
+                                          inp.lang_mask, prior)
         s_p = prefix.s_p
 
         ctx = None
@@ -434,6 +468,18 @@ class EvoScenePolicy(PreTrainedPolicy):
         else:
             # Without a Scene Predictor hook the target is the current scene at every key frame.
             scene_future = s_p[:, None].expand(-1, self.model.num_scene_frames, -1, -1)
+        if blanked:  # a blanked call's scene target comes from the frames as recorded, not from its prefix
+            with torch.no_grad():
+                clean = self.model.encode_prefix(images, inp.lang_tokens, inp.lang_mask, prior).s_p
+                if ctx is not None and ctx.scene_prediction is not None:
+                    clean = self.loss_hooks["pred"].predictor(inp.state, clean, inp.actions, inp.action_is_pad,
+                                                              offsets)
+                else:
+                    clean = clean[:, None].expand(-1, self.model.num_scene_frames, -1, -1)
+            scene_future = torch.where(lost.any(dim=1)[:, None, None, None], clean, scene_future)
+            logs_blanked = {"views_blanked": lost.float().mean().item()}
+        else:
+            logs_blanked = {}
         z0 = standardize(scene_future.float()).detach()  # stop-gradient through the scene target
         if not self.model.num_scene_frames:  # no scene tokens (and maybe no prior slots): an empty scene block
             z0 = z_noise.new_zeros(z_noise.shape)
@@ -450,7 +496,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         else:
             scene_fm = torch.zeros_like(act_fm)
         per_sample = act_fm + cfg.lambda_scene_fm * scene_fm
-        logs = {"act_fm": act_fm.mean().item(), "scene_fm": scene_fm.mean().item()}
+        logs = {"act_fm": act_fm.mean().item(), "scene_fm": scene_fm.mean().item(), **logs_blanked}
 
         if ctx is not None:
             ctx.tau, ctx.scene_target, ctx.scene_velocity, ctx.action_velocity = tau, z0, v_z, v_a
