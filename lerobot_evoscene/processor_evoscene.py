@@ -17,8 +17,8 @@ from lerobot_evoscene.model.inputs import EvoSceneInputError, parse_observation
 @ProcessorStepRegistry.register(name="evoscene_input_check")
 @dataclass
 class EvoSceneInputCheckStep(ObservationProcessorStep):
-    """Refuses observations the policy cannot read (missing/extra cameras, wrong shapes or dtypes, NaN) before
-    normalization would turn them into a broadcasting error deep inside torch."""
+    """Refuses observations the policy cannot read (no camera at all, extra cameras, wrong shapes or dtypes, NaN)
+    before normalization would turn them into a broadcasting error deep inside torch."""
 
     image_keys: list[str] = field(default_factory=list)
     known_keys: list[str] = field(default_factory=list)
@@ -26,7 +26,8 @@ class EvoSceneInputCheckStep(ObservationProcessorStep):
 
     def observation(self, observation):
         parse_observation(observation, self.image_keys, self.state_dim, set(self.known_keys))
-        return observation
+        # A camera sent as None is a lost view, like an absent key: dropped, so normalization does not read it.
+        return {k: v for k, v in observation.items() if not (k in self.image_keys and v is None)}
 
     def get_config(self) -> dict[str, Any]:
         return {"image_keys": list(self.image_keys), "known_keys": list(self.known_keys), "state_dim": self.state_dim}

@@ -20,10 +20,14 @@ def policy():
 CAM = "observation.images.head"
 
 
-def test_missing_camera(policy):
+def test_missing_cameras(policy):
+    """One absent camera is a lost view (tests/test_lost_views.py); none of them is an error."""
     batch = make_batch(policy.config)
     del batch[CAM]
-    with pytest.raises(EvoSceneInputError, match="lacks `observation.images.head`.*rename_map"):
+    assert torch.isfinite(policy.forward(batch)[0])
+    for key in policy.config.image_keys:
+        batch.pop(key, None)
+    with pytest.raises(EvoSceneInputError, match="lacks `observation.images.head`.*No camera.*rename_map"):
         policy.forward(batch)
 
 

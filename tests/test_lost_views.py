@@ -114,3 +114,47 @@ def test_a_view_less_calls_action_loss_reaches_the_seeing_calls_frames_through_t
     # ... and only through the carried scene: from a cold prior the same blind call cannot see them.
     cold_loss, _, _, _ = p.chunk_loss(second, later, cold, lost)
     assert torch.autograd.grad(cold_loss.sum(), seen.images, allow_unused=True) == (None,) * len(seen.images)
+
+
+# --- a lost view is recognised and masked, not read as a dark scene -----------------------------------------
+
+def test_a_lost_views_tokens_are_hidden_from_every_other_token():
+    from lerobot_evoscene.model.masks import (IMAGE, OBS_SLOT, PRIOR_SLOT, PrefixLayout, prefix_attention_mask,
+                                              view_token_valid)
+
+    layout = PrefixLayout.build([3, 3, 3], 2, 2, 2)
+    present = torch.tensor([[True, False, True], [True, True, True]])
+    mask = prefix_attention_mask(layout, view_token_valid(layout, present))
+    lost = list(range(layout.length))[layout.span(IMAGE, 1)] + list(range(layout.length))[layout.span(OBS_SLOT, 1)]
+    for k in lost:  # row 0: nothing but the token itself reads view 1's image tokens or obs slots
+        assert mask[0, :, k].nonzero().flatten().tolist() == [k]
+    for q in list(range(layout.length))[layout.span(OBS_SLOT, 1)]:  # view 1's obs slots fall back on themselves
+        assert mask[0, q].nonzero().flatten().tolist() == [q]
+    prior = layout.span(PRIOR_SLOT)
+    assert not mask[0, prior][:, layout.span(OBS_SLOT, 1)].any() and mask[0, prior][:, layout.span(OBS_SLOT, 0)].all()
+    # Row 1 lost nothing: its mask is the layout's rule unchanged.
+    assert torch.equal(mask[1], prefix_attention_mask(layout, torch.ones(1, layout.length, dtype=torch.bool))[0])
+
+
+def test_an_absent_camera_and_a_black_frame_are_the_same_lost_view_and_all_lost_stays_finite(caplog):
+    from helpers import fixed_noise
+
+    p = policy(keypoints_per_view=2)
+    p.eval()
+    batch = make_batch(p.config, with_actions=False)
+    noise = fixed_noise(p, 2)
+    black = {**batch, "observation.images.head": torch.zeros_like(batch["observation.images.head"])}
+    absent = {k: v for k, v in batch.items() if k != "observation.images.head"}
+    outs = []
+    for b in (batch, black, absent):
+        p.reset()
+        outs.append(p.predict_action_chunk(b, noise=noise))
+    assert torch.equal(outs[1], outs[2]) and not torch.allclose(outs[0], outs[1])
+    assert any("absent from the batch: read as lost views" in r.getMessage() for r in caplog.records)
+    # Every view lost: the prefix is language and slots only, and nothing turns NaN.
+    dark = {k: (torch.zeros_like(v) if k.startswith("observation.images.") else v) for k, v in batch.items()}
+    p.reset()
+    assert torch.isfinite(p.predict_action_chunk(dark, noise=noise)).all()
+    prefix = p.model.encode_prefix([dark[k] for k in p.image_keys], dark["observation.language.tokens"],
+                                   dark["observation.language.attention_mask"].bool(), p.model.first_chunk_prior(2))
+    assert torch.isfinite(prefix.hidden).all() and (prefix.keypoints == 0).all()

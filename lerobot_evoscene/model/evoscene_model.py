@@ -22,11 +22,18 @@ from lerobot_evoscene.model.masks import (
     expert_attention_mask,
     prefix_attention_mask,
     to_additive,
+    view_token_valid,
 )
 from lerobot_evoscene.memory.prior_carry import GatedPriorCarry
 from lerobot_evoscene.memory.scene_to_state import SceneToState
 from lerobot_evoscene.model.scene_prefix import ScenePrefix
 from lerobot_evoscene.model.visual_keypoints import VisualKeypoints
+
+
+def view_present(images: list[torch.Tensor]) -> torch.Tensor:
+    """(B, V) bool: False where a view's frame is all black, which is what a lost camera sends (the env's
+    dropout and drop_view events, an absent key filled in by the input parser, training's blanking)."""
+    return torch.stack([img.detach().flatten(1).amax(dim=1) > 0 for img in images], dim=1)
 
 
 @dataclass
@@ -158,8 +165,11 @@ class EvoSceneModel(nn.Module):
         return out
 
     def _encode_prefix(self, images, lang_tokens, lang_mask, prior) -> PrefixOutput:
+        present = view_present(images)
         img = self.backbone.embed_images(images)
         keypoints = self.keypoints(images) if self.keypoints is not None else None
+        if keypoints is not None:  # a lost view's keypoints leave the state token too
+            keypoints = keypoints * present[:, :, None, None].to(keypoints.dtype)
         if keypoints is not None and self.keypoints.to_prefix:
             img = [torch.cat([t, k.to(t.dtype)], dim=1) for t, k in zip(img, self.keypoints.tokens(keypoints))]
         lang = self.backbone.embed_language(lang_tokens)
@@ -172,7 +182,7 @@ class EvoSceneModel(nn.Module):
         embeds = torch.cat([t.to(dtype) for t in img] + [lang, *slots], dim=1)
         layout = PrefixLayout.build([t.shape[1] for t in img], lang.shape[1], n_obs, n_prior)
         b = embeds.shape[0]
-        valid = torch.ones(b, layout.length, dtype=torch.bool, device=embeds.device)
+        valid = view_token_valid(layout, present.to(embeds.device))
         valid[:, layout.span(LANGUAGE)] = lang_mask.bool()
         mask = to_additive(prefix_attention_mask(layout, valid), dtype)
         # Images then language with no vision start/end tokens and 1-D RoPE positions over the valid tokens, as

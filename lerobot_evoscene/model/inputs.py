@@ -6,10 +6,13 @@ batches from lerobot-eval have none (B, ...). Both are accepted here.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import torch
 from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+
+logger = logging.getLogger(__name__)
 
 
 class EvoSceneInputError(ValueError):
@@ -55,6 +58,17 @@ def _split_time(x: torch.Tensor, base_ndim: int, key: str) -> tuple[torch.Tensor
         f"`{key}` has shape {tuple(x.shape)}; expected (B, {'...' if base_ndim else ''}) with "
         f"{base_ndim + 1} dims, or (B, T, ...) with {base_ndim + 2}."
     )
+
+
+_WARNED_ABSENT: set[str] = set()
+
+
+def _warn_absent(keys: list[str]) -> None:
+    new = [k for k in keys if k not in _WARNED_ABSENT]
+    if new:
+        _WARNED_ABSENT.update(new)
+        logger.warning("Camera(s) %s absent from the batch: read as lost views (masked out of the prefix). If they "
+                       "should be there, check the env/dataset camera names or pass --rename_map.", new)
 
 
 # How far a float image may stray outside [0, 1] (interpolation and colour jitter overshoot slightly).
@@ -104,10 +118,14 @@ def parse_observation(batch: dict, image_keys: list[str], state_dim: int, known_
                 f"Batch has camera key(s) {extra} the policy was not configured with (known cameras: "
                 f"{sorted(k for k in known_keys if _is_camera_key(k))}). Rename them with --rename_map, or drop them."
             )
-    images, prev_images = [], []
+    images, prev_images, absent = [], [], []
     for key in image_keys:
-        img = _require(batch, key, "A camera the policy was trained with is missing: check the env/dataset "
-                                   "camera names or pass --rename_map.")
+        if batch.get(key) is None:  # a lost camera, as LeRobot's pi05 reads an absent image key: masked
+            absent.append(key)
+            images.append(None)
+            prev_images.append(None)
+            continue
+        img = _require(batch, key, "")
         if not torch.is_tensor(img) or not img.is_floating_point():
             raise EvoSceneInputError(
                 f"`{key}` must be a float tensor in [0, 1] shaped (B, 3, H, W); got "
@@ -121,6 +139,16 @@ def parse_observation(batch: dict, image_keys: list[str], state_dim: int, known_
         _check_unit_range(img, key)
         images.append(cur)
         prev_images.append(first)
+    if len(absent) == len(image_keys):
+        _require(batch, image_keys[0], "No camera the policy was trained with is in the batch: check the env/dataset "
+                                       "camera names or pass --rename_map.")
+    if absent:
+        _warn_absent(absent)
+        like = next(i for i in images if i is not None)
+        like_prev = next((p for i, p in zip(images, prev_images) if i is not None), None)
+        prev_images = [torch.zeros_like(like_prev) if p is None and i is None and like_prev is not None else p
+                       for i, p in zip(images, prev_images)]
+        images = [torch.zeros_like(like) if i is None else i for i in images]  # black: read as a lost view
     b = images[0].shape[0]
     for key, img in zip(image_keys, images):
         if img.shape[0] != b:

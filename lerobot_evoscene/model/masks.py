@@ -6,6 +6,8 @@ Prefix order is [images (V views), language, obs slots (V groups), prior slots].
 - a prior slot sees every obs slot and the prior slots, never image or language tokens;
 - nothing in the prefix sees the prior slots except the prior slots.
 The expert suffix [state | scene | actions] is block-causal and sees the whole (valid) prefix.
+A lost view (an absent camera or an all-black frame) is masked: its image tokens and its obs slots are hidden
+from every token, the expert included (`view_token_valid`); a token whose keys are all hidden sees itself only.
 All masks are boolean, True = may attend; `to_additive` turns them into the float masks the VLM takes.
 """
 
@@ -79,6 +81,16 @@ def prefix_allowed(layout: PrefixLayout) -> torch.Tensor:
     allowed |= obs_q & same_view & ((k_kind == 0) | (k_kind == 2))
     allowed |= prior_q & ((k_kind == 2) | (k_kind == 3))
     return allowed
+
+
+def view_token_valid(layout: PrefixLayout, present: torch.Tensor) -> torch.Tensor:
+    """(B, L) bool: False at the image tokens and obs slots of each row's lost views (`present` (B, V) False)."""
+    valid = torch.ones(present.shape[0], layout.length, dtype=torch.bool, device=present.device)
+    for v in range(layout.num_views):
+        for kind in (IMAGE, OBS_SLOT):
+            span = layout.span(kind, v)
+            valid[:, span] &= present[:, v : v + 1]
+    return valid
 
 
 def prefix_attention_mask(layout: PrefixLayout, token_valid: torch.Tensor) -> torch.Tensor:
