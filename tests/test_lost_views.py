@@ -136,9 +136,12 @@ def test_a_lost_views_tokens_are_hidden_from_every_other_token():
     assert torch.equal(mask[1], prefix_attention_mask(layout, torch.ones(1, layout.length, dtype=torch.bool))[0])
 
 
-def test_an_absent_camera_and_a_black_frame_are_the_same_lost_view_and_all_lost_stays_finite(caplog):
+def test_an_absent_camera_and_a_black_frame_are_the_same_lost_view_and_all_lost_stays_finite(caplog, monkeypatch):
     from helpers import fixed_noise
 
+    from lerobot_evoscene.model import inputs
+
+    monkeypatch.setattr(inputs, "_WARNED_ABSENT", set())  # warned once per process: another test may have
     p = policy(keypoints_per_view=2)
     p.eval()
     batch = make_batch(p.config, with_actions=False)
