@@ -161,6 +161,7 @@ GROUPS = {"scratch": ScratchConfig, "memory": MemoryConfig, "inference": Inferen
 # A field that moved into a group, by its old top-level name (a config.json written before the groups, or a
 # flat --policy.<name> on the command line): the group it lives in now.
 MOVED_FIELDS: dict[str, str] = {f.name: group for group, cls in GROUPS.items() for f in fields(cls)}
+_GROUP_DEFAULTS = {group: cls() for group, cls in GROUPS.items()}
 
 
 
@@ -370,13 +371,13 @@ class EvoSceneConfig(PreTrainedConfig):
         group = getattr(self, group_name)
         # The group is built before load-only keys are set: a value away from its default there came from the
         # command line, which wins over the file.
-        if getattr(group, name) == getattr(GROUPS[group_name](), name):
+        if getattr(group, name) == getattr(_GROUP_DEFAULTS[group_name], name):
             setattr(group, name, value)
         if not getattr(self, "_logged_move", False):
             object.__setattr__(self, "_logged_move", True)
-            logger.info("config: read a file written before the option groups; its top-level %s keys now live "
-                        "under scratch, memory and inference (e.g. `%s` is `%s.%s`)",
-                        "vlm_*/keypoint/memory/noise", name, group_name, name)
+            logger.info("config: read a file written before the option groups; its top-level keys of the "
+                        "from-scratch path, the memory recipe and the inference options now live under scratch, "
+                        "memory and inference (e.g. `%s` is `%s.%s`)", name, group_name, name)
 
     def _save_pretrained(self, save_directory: Path) -> None:
         super()._save_pretrained(save_directory)

@@ -71,6 +71,12 @@ TRAIN_NOISE_FILE = "training_noise_state.safetensors"
 _RELOADING_CHECKPOINT = contextvars.ContextVar("evoscene_reloading_checkpoint", default=False)
 
 
+def _sample_index(batch: dict, b: int) -> Tensor:
+    """(B,) the rows' global frame indices, which key their training draws (row order without them)."""
+    index = batch.get("index")
+    return index.reshape(-1).cpu() if torch.is_tensor(index) and index.numel() == b else torch.arange(b)
+
+
 class EvoScenePolicy(PreTrainedPolicy):
     config_class = EvoSceneConfig
     name = "evoscene"
@@ -175,8 +181,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         """τ's uniform, action and scene noises, (with `shift_views`) (B, V, 2) normals for random shifts,
         (with `key_frames`) each row's sampled key-frame offsets (B, K) and (with `lost_views`) (B, V) uniforms
         for view blanking; None for what was not asked."""
-        index = batch.get("index")
-        index = index.reshape(-1).cpu() if torch.is_tensor(index) and index.numel() == b else torch.arange(b)
+        index = _sample_index(batch, b)
         cfg = self.config
         shapes = [(cfg.chunk_size, self.action_dim), (scene_frames, cfg.n_prior_slots, self.model.hidden_size)]
         # Optional draws come last, so the other noises are those of a run without them.
@@ -199,9 +204,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         p = self.config.memory.train_views_lost
         if not (p and self.training):
             return None
-        index = batch.get("index")
-        index = index.reshape(-1).cpu() if torch.is_tensor(index) and index.numel() == b else torch.arange(b)
-        _, (x,) = self._train_noise.draw(index, device, [(1,)])
+        _, (x,) = self._train_noise.draw(_sample_index(batch, b), device, [(1,)])
         return (normal_to_uniform(x[:, 0]) < p) & carried.to(device)
 
     def _write_back_noise(self, batch: dict, b: int, device) -> tuple[Tensor, Tensor]:
@@ -346,14 +349,9 @@ class EvoScenePolicy(PreTrainedPolicy):
         return index.reshape(-1), episode.reshape(-1)
 
     def _training_prior(self, inp: ModelInputs, batch: dict | None = None,
-                        frame_keys: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, dict]:
-        """The prior a training chunk starts from; `frame_keys`: the stored mode's (index, episode), if read."""
-        prior, logs, _ = self._carried_training_prior(inp, batch, frame_keys)
-        return prior, logs
-
-    def _carried_training_prior(self, inp: ModelInputs, batch: dict | None = None,
-                                frame_keys: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, dict, Tensor]:
-        """_training_prior, and (B,) the rows whose prior was carried from an earlier call rather than cold."""
+                        frame_keys: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, dict, Tensor]:
+        """The prior a training chunk starts from, its logs, and (B,) the rows whose prior was carried from an
+        earlier call rather than cold; `frame_keys`: the stored mode's (index, episode), if read."""
         b = inp.batch_size
         cold = self.model.first_chunk_prior(b)
         none = torch.zeros(b, dtype=torch.bool, device=inp.state.device)
@@ -379,7 +377,7 @@ class EvoScenePolicy(PreTrainedPolicy):
             inp = self._inputs(batch, training=True)
             stored = self.config.train_prior_mode == "stored"
             keys = self._frame_keys(batch, inp.batch_size) if stored else None
-            prior, prior_logs, carried = self._carried_training_prior(inp, batch, keys)
+            prior, prior_logs, carried = self._training_prior(inp, batch, keys)
             views_lost = self._views_lost(batch, inp.batch_size, inp.state.device, carried)
             per_sample, logs, _, z0 = self.chunk_loss(batch, inp, prior, views_lost)
             logs.update(prior_logs)

@@ -84,7 +84,7 @@ def test_views_are_lost_only_where_a_prior_was_carried_from_a_call_that_saw():
     batch = make_batch(p.config, time_steps=2)
     inp = p._inputs(batch, training=True)
     inp.prev_is_pad[0] = True  # row 0 is an episode's first call: its prior is cold
-    _, _, carried = p._carried_training_prior(inp, batch)
+    _, _, carried = p._training_prior(inp, batch)
     assert carried.tolist() == [False, True]
     assert p._views_lost(batch, 2, "cpu", carried).tolist() == [False, True]
     p.eval()  # never at evaluation

@@ -195,7 +195,7 @@ def test_warm_prior_training_uses_previous_frame_and_cold_first_chunk():
     batch = make_batch(p.config, b=2, time_steps=2)
     batch["observation.state_is_pad"] = torch.tensor([[True, False], [False, False]])
     inp = p._inputs(batch, training=True)
-    prior, _ = p._training_prior(inp)
+    prior, _, _ = p._training_prior(inp)
     cold = p.model.scene_prefix.first_chunk_prior(2)
     torch.testing.assert_close(prior[0], cold[0])  # episode start stays cold
     assert not torch.allclose(prior[1], cold[1])

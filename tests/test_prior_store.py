@@ -50,7 +50,7 @@ def test_frame_t_plus_p_of_the_same_episode_reads_it_and_nothing_else_does():
     # 14 <- 10 (same episode); 15 <- 11 but episode 1 (another episode's frame); 13 <- 9 (never stored).
     batch = framed(p.config, [14, 15, 13], [0, 1, 0], seed=1)
     inp = p._inputs(batch, training=True)
-    prior, logs = p._training_prior(inp, batch)
+    prior, logs, _ = p._training_prior(inp, batch)
     cold = p.model.first_chunk_prior(3)
     assert logs["stored_prior"] == pytest.approx(1 / 3)
     torch.testing.assert_close(prior[0], p._prior_store._prior[10].float())
