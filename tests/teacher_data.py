@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from lerobot_evoscene.teachers import TeacherCache, TeacherGrid, teacher_class
+from lerobot_evoscene.teachers import TeacherCache
 
 VIEWS = ("head", "wrist", "external")
 RES = 24
@@ -59,13 +58,4 @@ def write_dataset(root: Path, episodes=(5, 4), teacher: bool = True, seed: int =
 
 def synthetic_cache(cfg, frames: int = 40, episode_length: int = 20, seed: int = 0) -> TeacherCache:
     """Random teacher features shaped for `cfg`, for frames 0..frames-1 in episodes of `episode_length`."""
-    g = torch.Generator().manual_seed(seed)
-    grid = TeacherGrid.from_config(cfg)
-    depth_dim, scene_dim = teacher_class(cfg.teacher).feature_dims(cfg.teacher_model_path)
-    v = len(cfg.image_keys)
-    index = torch.arange(frames)
-    last = (index // episode_length + 1) * episode_length - 1
-    meta = {"teacher": cfg.teacher, "camera_keys": json.dumps(cfg.image_keys), "depth_grid": str(grid.depth_grid),
-            "scene_grid": str(grid.scene_grid), "depth_dim": str(depth_dim), "scene_dim": str(scene_dim)}
-    return TeacherCache(index, last.clamp(max=frames - 1), torch.randn(frames, v, grid.depth_tokens, depth_dim,
-                        generator=g), torch.randn(frames, v, grid.scene_tokens, scene_dim, generator=g), meta)
+    return TeacherCache.random(cfg, frames, episode_length, seed)

@@ -95,6 +95,22 @@ class TeacherCache:
         path = Path(path)
         return _load_cached(str(path.resolve()), path.stat().st_mtime_ns)
 
+    @classmethod
+    def random(cls, config: Any, frames: int, episode_length: int, seed: int = 0) -> "TeacherCache":
+        """Random features shaped for `config`, frames 0..frames-1 in episodes of `episode_length`: for tests and
+        benchmarks that exercise the heads' shapes and cost, not what a teacher sees."""
+        g = torch.Generator().manual_seed(seed)
+        grid = TeacherGrid.from_config(config)
+        depth_dim, scene_dim = teacher_class(config.teacher).feature_dims(config.teacher_model_path)
+        views = len(config.image_keys)
+        index = torch.arange(frames)
+        last = ((index // episode_length + 1) * episode_length - 1).clamp(max=frames - 1)
+        meta = {"teacher": config.teacher, "camera_keys": json.dumps(config.image_keys),
+                "depth_grid": str(grid.depth_grid), "scene_grid": str(grid.scene_grid),
+                "depth_dim": str(depth_dim), "scene_dim": str(scene_dim)}
+        return cls(index, last, torch.randn(frames, views, grid.depth_tokens, depth_dim, generator=g),
+                   torch.randn(frames, views, grid.scene_tokens, scene_dim, generator=g), meta)
+
     # --- checks ------------------------------------------------------------------------------------
     def check(self, config: Any, image_keys: list[str], path: Path, fix: str, total_frames: int | None) -> None:
         """Raise a TeacherError naming what differs between this file and what `config` trains with."""
