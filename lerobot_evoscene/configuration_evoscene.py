@@ -293,7 +293,9 @@ class EvoSceneConfig(PreTrainedConfig):
     lambda_pred: float = 0.10
     lambda_scene_fm: float = 0.01
     # Frozen teacher whose precomputed features the anchors match: "sim_geometry" (rendered depth and camera
-    # parameters) or "hf_depth" (a transformers depth model from a local folder); see lerobot_evoscene.teachers.
+    # parameters), "sim_objects" (those plus where each task object shows, from a recording made with
+    # --teacher-objects) or "hf_depth" (a transformers depth model from a local folder); see
+    # lerobot_evoscene.teachers.
     teacher: str = "sim_geometry"
     teacher_model_path: str | None = None  # local folder of the depth model, for teacher="hf_depth"
     # Precomputed teacher features; None -> <dataset root>/teachers/<teacher>.safetensors, written by

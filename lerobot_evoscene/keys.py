@@ -16,6 +16,11 @@ Conventions of the teacher data:
 - ``teacher.extrinsics.<view>``: float32 (16,), the row-major 4x4 camera-to-world transform T_wc in the
   OpenCV camera convention (x right, y down, z forward): ``p_world = T_wc @ [p_cam, 1]``. MuJoCo cameras
   look along -z with y up; the conversion flips their y and z axes.
+- ``teacher.objects.<view>`` (recorded with ``--teacher-objects``): float32 (H, W), the task-object class of
+  each pixel from the simulator's segmentation render, same pixel grid as the RGB frame: 0 where no task
+  object shows (table, floor, robot, background), ``i`` where a pixel shows an object of class
+  ``OBJECT_CLASSES[i - 1]``. Hidden objects show nowhere. What depth misses is here: a flat goal disc, and the
+  colour of a cue.
 """
 
 from __future__ import annotations
@@ -41,6 +46,10 @@ ACTION_DIM = len(ACTION_NAMES)
 
 # Far clip for teacher depth: the scene fits in 3 m, so anything beyond is background.
 DEPTH_MAX_M = 10.0
+
+# Task-object classes of `teacher.objects.<view>`: an object's current colour names its class (the suite's
+# objects are told apart by colour: a green goal, a red or blue cue), the cover its own.
+OBJECT_CLASSES: tuple[str, ...] = ("red", "green", "blue", "yellow", "grey", "cover")
 
 # Meta-World recordings use LeRobot's single-camera key.
 METAWORLD_IMAGE_KEY = "observation.image"
@@ -71,6 +80,10 @@ def intrinsics_key(view: str) -> str:
 
 def extrinsics_key(view: str) -> str:
     return teacher_column("extrinsics", _check_view(view))
+
+
+def objects_key(view: str) -> str:
+    return teacher_column("objects", _check_view(view))
 
 
 def teacher_keys(views: tuple[str, ...] = VIEWS) -> list[str]:

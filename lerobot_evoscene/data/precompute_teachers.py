@@ -82,8 +82,7 @@ def precompute_teachers(
     if missing:
         raise TeacherError(
             f"The dataset at {root} has no columns {missing}, which teacher '{teacher}' computes its targets from. "
-            "Record the sim suite with its teacher data (python -m lerobot_evoscene.data.record_suite, without "
-            "--no-teacher), or use --teacher hf_depth --teacher-model-path DIR for a dataset without depth."
+            + model.how_to_record()
         )
 
     columns += ["index", "episode_index"]
@@ -121,7 +120,9 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--root", required=True, help="dataset directory")
     p.add_argument("--repo-id", required=True, help="dataset name, e.g. local/pick_place")
-    p.add_argument("--teacher", default="sim_geometry", help="sim_geometry (rendered depth) or hf_depth")
+    p.add_argument("--teacher", default="sim_geometry",
+                   help="sim_geometry (rendered depth), sim_objects (depth and task-object maps, recorded with "
+                        "--teacher-objects) or hf_depth")
     p.add_argument("--image-size", type=int, default=112, help="the policy's image_size")
     p.add_argument("--template-bank-size", type=int, default=0, help="the policy's template_bank_size")
     p.add_argument("--scene-decoder-tokens", type=int, default=0, help="the policy's scene_decoder_tokens")

@@ -2,12 +2,12 @@
 
     python -m lerobot_evoscene.data.record_suite --root DIR --repo-id local/pick_place \
         --task pick_place --episodes 50 --seed 0 [--randomized] [--overwrite] [--resolution 96] \
-        [--events 'occlude:goal@8'] [--reobserve-steps 4] [--msaa-samples 4]
+        [--events 'occlude:goal@8'] [--reobserve-steps 4] [--msaa-samples 4] [--teacher-objects]
 
 Keys (see ``lerobot_evoscene.keys``): ``observation.images.{head,wrist,external}`` (video),
 ``observation.state`` float32 (10,), ``action`` float32 (4,). Teacher data
-``teacher.{depth,intrinsics,extrinsics}.<view>`` goes to ``<root>/teacher_data/`` beside the dataset
-(see ``lerobot_evoscene.data.teacher_data``). Read videos back with LeRobot's default decoder
+``teacher.{depth,intrinsics,extrinsics}.<view>`` (and ``teacher.objects.<view>`` with ``--teacher-objects``)
+goes to ``<root>/teacher_data/`` beside the dataset (see ``lerobot_evoscene.data.teacher_data``). Read videos back with LeRobot's default decoder
 (``lerobot_evoscene.data.video.video_backend()``: torchcodec where FFmpeg loads, else pyav).
 Each episode's event schedule (``--events`` plus the task's own) and hidden facts go to
 ``<root>/meta/evoscene_events/`` (see ``lerobot_evoscene.data.episode_events``).
@@ -36,6 +36,7 @@ from lerobot_evoscene.keys import (  # noqa: E402
     extrinsics_key,
     image_key,
     intrinsics_key,
+    objects_key,
 )
 from lerobot_evoscene.data.episode_events import write_episode_events  # noqa: E402
 from lerobot_evoscene.data.recording import RecordReport, create_dataset, prepare_root, record_episodes  # noqa: E402
@@ -74,6 +75,8 @@ def teacher_frame(teacher: dict) -> dict[str, np.ndarray]:
         out[depth_key(v)] = teacher[v]["depth"]
         out[intrinsics_key(v)] = teacher[v]["intrinsics"].reshape(9)
         out[extrinsics_key(v)] = teacher[v]["extrinsics"].reshape(16)
+        if "objects" in teacher[v]:
+            out[objects_key(v)] = teacher[v]["objects"]
     return out
 
 
@@ -92,6 +95,7 @@ def record_suite_report(
     reobserve_steps: int | None = None,
     msaa_samples: int = MSAA_SAMPLES,
     privileged_teacher: bool = False,
+    teacher_objects: bool = False,
     verbose: bool = False,
 ) -> RecordReport:
     from lerobot_evoscene.envs.experts import run_expert_episode
@@ -103,6 +107,8 @@ def record_suite_report(
     parse_events(events, field="--events")
     if privileged_teacher and not teacher:
         raise ValueError("--privileged-teacher changes the teacher data, which --no-teacher skips; drop one of them.")
+    if teacher_objects and not teacher:
+        raise ValueError("--teacher-objects adds to the teacher data, which --no-teacher skips; drop one of them.")
     root = prepare_root(root, overwrite)
     env = EvoSceneFetchEnv(
         task, resolution=resolution, randomized=randomized, episode_length=episode_length, events=events,
@@ -118,7 +124,8 @@ def record_suite_report(
             def on_step(obs, act, info):
                 add(suite_frame(obs, act))
                 if teacher:
-                    pending.append(teacher_frame(env.teacher_frame(privileged=privileged_teacher)))
+                    pending.append(teacher_frame(env.teacher_frame(privileged=privileged_teacher,
+                                                                      objects=teacher_objects)))
 
             ok, _ = run_expert_episode(env, s, on_step)
             return ok
@@ -154,11 +161,12 @@ def record_suite(
     reobserve_steps: int | None = None,
     msaa_samples: int = MSAA_SAMPLES,
     privileged_teacher: bool = False,
+    teacher_objects: bool = False,
 ) -> Path:
     """Record ``episodes`` successful expert episodes of ``task``; returns the dataset root."""
     report = record_suite_report(
         root, repo_id, task, episodes, seed, randomized, resolution, overwrite, teacher, episode_length, events,
-        reobserve_steps, msaa_samples, privileged_teacher,
+        reobserve_steps, msaa_samples, privileged_teacher, teacher_objects,
     )
     logger.info(report.summary())
     return report.root
@@ -184,6 +192,9 @@ def main(argv: list[str] | None = None) -> None:
                    help="teacher depth from the simulator's full scene (occluders removed; remember_side: the pad the cue "
                         "names raised from the first step), so the Geometric Anchor's and Scene Predictor's targets "
                         "hold what the cameras lose; this goes beyond the paper, whose teachers see the images")
+    p.add_argument("--teacher-objects", action="store_true",
+                   help="also record each view's task-object classes from the segmentation render (a flat goal, a "
+                        "cue's colour: what depth misses), the data of --policy.teacher=sim_objects")
     p.add_argument("--verbose", action="store_true", help="show the encoders' and datasets' own output per episode")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -191,7 +202,7 @@ def main(argv: list[str] | None = None) -> None:
         report = record_suite_report(
             a.root, a.repo_id, a.task, a.episodes, a.seed, a.randomized, a.resolution, a.overwrite,
             not a.no_teacher, a.episode_length, a.events, a.reobserve_steps, a.msaa_samples, a.privileged_teacher,
-            verbose=a.verbose,
+            a.teacher_objects, verbose=a.verbose,
         )  # fmt: skip
     except (FileExistsError, ValueError) as e:
         p.error(str(e))

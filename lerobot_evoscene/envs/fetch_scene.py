@@ -312,17 +312,17 @@ class FetchScene(MujocoFetchEnv):
 
     def set_visible(self, name: str, visible: bool) -> None:
         """Show or hide every geom of an object; a hidden object keeps its place (and a block its contacts)."""
-        geoms = self._geoms(name)
+        geoms = self.object_geoms(name)
         self.model.geom_rgba[geoms, 3] = self._shown_alpha[geoms] if visible else 0.0
 
-    def _geoms(self, name: str) -> np.ndarray:
+    def object_geoms(self, name: str) -> np.ndarray:
         self._check_object(name)
         return np.flatnonzero(self.model.geom_bodyid == self.model.body(name).id)
 
     @contextmanager
     def without(self, name: str):
         """The scene with one object's geoms made invisible for the duration (restored after, shown or not)."""
-        geoms = self._geoms(name)
+        geoms = self.object_geoms(name)
         alpha = self.model.geom_rgba[geoms, 3].copy()
         self.model.geom_rgba[geoms, 3] = 0.0
         try:
@@ -334,7 +334,7 @@ class FetchScene(MujocoFetchEnv):
     def raised(self, name: str, half_height: float):
         """The scene with one marker shown as a puck of ``half_height`` (its top that far above the table), for
         the duration: a flat disc is invisible to depth. Its size and visibility are restored after."""
-        (geom,) = self._geoms(name)
+        (geom,) = self.object_geoms(name)
         size, alpha = self.model.geom_size[geom].copy(), self.model.geom_rgba[geom, 3]
         self.model.geom_size[geom, 1] = half_height
         self.model.geom_rgba[geom, 3] = self._shown_alpha[geom]
@@ -430,6 +430,16 @@ class MultiViewCamera:
         finally:
             self._renderer.disable_depth_rendering()
         return np.minimum(d, DEPTH_MAX_M).astype(np.float32)
+
+    def segmentation(self, data: mujoco.MjData, view: str) -> np.ndarray:
+        """(R, R) int32 id of the geom each pixel shows, -1 where none; hidden (alpha 0) geoms show nowhere."""
+        self._renderer.enable_segmentation_rendering()
+        try:
+            self._renderer.update_scene(data, camera=self.camera_ids[view])
+            seg = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1).astype(np.int32)
 
     def intrinsics(self, view: str) -> np.ndarray:
         """3x3 pinhole K in pixels, OpenCV convention (see ``lerobot_evoscene.keys``)."""

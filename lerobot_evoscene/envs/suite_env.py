@@ -10,8 +10,8 @@ Scheduled events (``events``, see ``lerobot_evoscene.envs.events``) hide, show o
 occluder or drop views at given steps; the episode's schedule (the env's plus the task's own) is
 ``env.episode_events``. With none, nothing differs from an env without the mechanism.
 
-Teacher data (depth, intrinsics, extrinsics per view) comes from :meth:`EvoSceneFetchEnv.teacher_frame`,
-rendered only when asked for. Privileged task state (object poses) is reachable through ``env.scene``
+Teacher data (depth, intrinsics, extrinsics per view, and on request task-object classes) comes from
+:meth:`EvoSceneFetchEnv.teacher_frame`, rendered only when asked for. Privileged task state (object poses) is reachable through ``env.scene``
 and ``env.task_obj`` for the scripted experts; it is never part of the observation.
 """
 
@@ -37,6 +37,7 @@ from lerobot_evoscene.envs.events import (  # noqa: E402
     resolve_anchors,
 )
 from lerobot_evoscene.envs.fetch_scene import FetchScene, MultiViewCamera  # noqa: E402
+from lerobot_evoscene.envs.object_classes import object_class_map  # noqa: E402
 from lerobot_evoscene.envs.rendering import MSAA_SAMPLES  # noqa: E402
 from lerobot_evoscene.envs.tasks import Task, make_task  # noqa: E402
 
@@ -158,8 +159,9 @@ class EvoSceneFetchEnv(gym.Env):
                     pixels[v] = np.zeros_like(pixels[v])
         return {"pixels": pixels, "agent_pos": self.scene.proprio()}
 
-    def teacher_frame(self, privileged: bool = False) -> dict[str, dict[str, np.ndarray]]:
-        """Per view: ``depth`` (R, R) float32 m, ``intrinsics`` (3, 3) and ``extrinsics`` (4, 4) float32.
+    def teacher_frame(self, privileged: bool = False, objects: bool = False) -> dict[str, dict[str, np.ndarray]]:
+        """Per view: ``depth`` (R, R) float32 m, ``intrinsics`` (3, 3) and ``extrinsics`` (4, 4) float32, and with
+        ``objects`` the task-object class map ``objects`` (R, R) float32 (``envs.object_classes``).
 
         Conventions are documented in ``lerobot_evoscene.keys``. ``privileged``: the depth is rendered from
         the simulator's full scene, without the occluder an ``occlude`` event dropped, so what lies under it
@@ -171,7 +173,9 @@ class EvoSceneFetchEnv(gym.Env):
         with self.scene.without(OCCLUDER) if occluded else nullcontext(), \
                 self.task_obj.privileged_scene(self.scene) if privileged else nullcontext():
             depth = {v: self.camera.depth(data, v) for v in VIEWS}
-        return {
+            classes = {v: object_class_map(self.scene, self.camera.segmentation(data, v)) for v in VIEWS} \
+                if objects else {}
+        frame = {
             v: {
                 "depth": depth[v],
                 "intrinsics": self.camera.intrinsics(v),
@@ -179,3 +183,6 @@ class EvoSceneFetchEnv(gym.Env):
             }
             for v in VIEWS
         }
+        for v, c in classes.items():
+            frame[v]["objects"] = c
+        return frame

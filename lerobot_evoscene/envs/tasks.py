@@ -244,6 +244,9 @@ class ReachTask(Task):
         self.goal_xy = sample_xy(rng, center, self.goal_range.pick(randomized), [GRIP_START_XY], self.min_offset)
         scene.set_marker_xy("goal", self.goal_xy)
 
+    def episode_facts(self):
+        return {"goal_xy": [float(x) for x in self.goal_xy]}
+
     def target(self) -> np.ndarray:
         return np.array([*self.goal_xy, self.reach_height])
 

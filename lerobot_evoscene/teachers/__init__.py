@@ -11,7 +11,7 @@ from lerobot_evoscene.teachers.base import (
     view_name,
 )
 # The built-in teachers register themselves on import; any use of the teachers package imports this first.
-from lerobot_evoscene.teachers import hf_depth, sim_geometry  # noqa: F401,E402
+from lerobot_evoscene.teachers import hf_depth, sim_geometry, sim_objects  # noqa: F401,E402
 from lerobot_evoscene.teachers.cache import TeacherCache, bind_teacher_cache, default_cache_path, precompute_command
 
 __all__ = [

@@ -93,6 +93,12 @@ class Teacher(ABC):
     def features(self, frames: dict[str, torch.Tensor], image_keys: list[str]) -> dict[str, torch.Tensor]:
         """Batched dataset columns -> {"depth": (B, V, G_d², depth_dim), "scene": (B, V, G_3², scene_dim)}."""
 
+    @classmethod
+    def how_to_record(cls) -> str:
+        """What to do when a dataset lacks the columns of `required_keys`."""
+        return ("Record the sim suite with its teacher data (python -m lerobot_evoscene.data.record_suite, without "
+                "--no-teacher), or use --teacher hf_depth --teacher-model-path DIR for a dataset without depth.")
+
     def signature(self) -> dict[str, str]:
         """What, beyond name and grids, makes two runs of this teacher produce the same features."""
         return {}
