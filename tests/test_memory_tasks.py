@@ -17,7 +17,8 @@ from lerobot_evoscene.envs.tasks import (  # noqa: E402
     BLUE, GREEN, RED, REOBSERVE_STEPS, TABLE_TOP_Z, YELLOW, MemoryTask,
 )
 
-MEMORY_TASKS = ("remember_side", "occluded_reach", "remember_color")
+MEMORY_TASKS = ("remember_side", "occluded_reach", "remember_color", "uncovered_reach")
+ONE_CANDIDATE = ("occluded_reach", "uncovered_reach")  # a position to remember, not a cue among candidates
 RES = 96
 
 
@@ -79,6 +80,26 @@ def test_occluded_reach_marker_in_view_then_under_the_cover():
             assert env.scene.model.geom("goal").rgba[3] == 1.0  # still there
         obs = hold(env, 1)
     env.close()
+
+
+def test_uncovered_reach_keeps_the_puck_in_view_until_the_cameras_fail():
+    """The camera-failure test: the scene never changes, so every view shows the puck from reset to decision;
+    with drop_views@cue every view is black from the cue's end, and the teacher frame still shows the puck."""
+    for events, seen_after_cue in (("", True), ("drop_views@cue", False)):
+        env = EvoSceneFetchEnv("uncovered_reach", resolution=RES, events=events)
+        obs, _ = env.reset(seed=1)
+        task = env.task_obj
+        assert "occluder" not in env.scene.spec.object_names()
+        rc = project(env, "head", [*task.goal_xy, TABLE_TOP_Z + 2 * task.puck_half_height])
+        for t in range(task.decision_step + 1):
+            px = pixel(obs, rc, "head")
+            if t < task.cue_steps or seen_after_cue:
+                assert looks_like(px, GREEN), f"step {t}: puck pixel {px}"
+            else:
+                assert all(obs["pixels"][v].max() == 0 for v in obs["pixels"]), f"step {t}: a view still shows"
+                assert env.teacher_frame()["head"]["depth"][rc] < env.teacher_frame()["head"]["depth"].max()
+            obs = hold(env, 1)
+        env.close()
 
 
 def test_privileged_teacher_depth_sees_under_the_cover_and_the_cameras_do_not():
@@ -204,7 +225,8 @@ def wrong_target(t) -> np.ndarray:
         return t.pad_target("left" if t.side_of[t.cue] == "right" else "right")
     if t.name == "remember_color":
         return t.cube_target(next(c for c in t.colors if c != t.cue))
-    # occluded_reach: a point on the cover at least 9 cm from the marker along each axis
+    # occluded_reach: a point on the cover at least 9 cm from the marker along each axis (uncovered_reach: on
+    # the table there, inside the area the puck is drawn from)
     away = t.cover_xy + 0.09 * np.where(t.goal_xy > t.cover_xy, -1.0, 1.0)
     return np.array([*away, t.touch_height])
 
@@ -237,8 +259,8 @@ def test_the_answer_is_the_candidate_the_expert_reaches(task):
         answers.add(t.answer())
         if len(points) > 1:  # the others are the wrong candidates, apart from the answer
             assert min(np.linalg.norm(p - t.target()) for k, p in points.items() if k != t.answer()) > 0.05
-    # The answer follows the episode's cue (occluded_reach has one candidate, the marker).
-    assert len(answers) == 1 if task == "occluded_reach" else len(answers) >= 2
+    # The answer follows the episode's cue (occluded_reach and uncovered_reach have one candidate, the marker).
+    assert len(answers) == 1 if task in ONE_CANDIDATE else len(answers) >= 2
     env.close()
 
 

@@ -169,6 +169,7 @@ EXPERTS = {
     "remember_side": HoldThenReachExpert,
     "occluded_reach": HoldThenReachExpert,
     "remember_color": HoldThenReachExpert,
+    "uncovered_reach": HoldThenReachExpert,
 }
 
 

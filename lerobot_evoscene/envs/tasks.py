@@ -468,6 +468,37 @@ class OccludedReachTask(MemoryTask):
         return ok, ok or on_cover
 
 
+class UncoveredReachTask(OccludedReachTask):
+    """occluded_reach's timeline without the cover: the puck stays on the table, in view, through cue, delay
+    and decision, and the arm touches it. The scene never changes, so the recorded teacher targets keep the
+    puck; what is lost is the cameras. With every view black from the cue's end (`--env.events=drop_views@cue`:
+    the camera-failure test) only what the policy carried says where to reach; with the views kept the task
+    needs no memory (its ceiling).
+
+    Going down to the puck's height anywhere over the area it is drawn from ends the episode (a committed
+    guess, as touching the cover is). Chance: about 14 %, as occluded_reach's.
+    """
+
+    name = "uncovered_reach"
+    instruction = "remember where the green marker is, then touch it"
+    touch_height = TABLE_TOP_Z + 2 * OccludedReachTask.puck_half_height + 0.02  # fingers just above the puck
+    guess_half = OCCLUDER_HALF[0]  # the area a guess may land in: occluded_reach's cover top
+
+    def scene_spec(self):
+        from lerobot_evoscene.envs.fetch_scene import Marker, SceneSpec
+
+        return SceneSpec(markers=(Marker("goal", GREEN, 0.025, self.puck_half_height),))
+
+    def events(self):
+        return ()
+
+    def touch(self, scene):
+        grip = scene.grip_pos()
+        ok = self.near(scene, self.target())
+        down = bool(np.all(np.abs(grip[:2] - self.cover_xy) < self.guess_half) and grip[2] < self.touch_height)
+        return ok, ok or down
+
+
 class RememberColorTask(MemoryTask):
     """A cue cube shows red, green or blue, then vanishes; after the delay three cubes of those colours
     appear at shuffled places and the arm touches the one of the cue's colour. Touching any cube ends the
@@ -533,7 +564,7 @@ TASKS: dict[str, type[Task]] = {
     t.name: t
     for t in (
         PickPlaceTask, PushTask, StackTask, CueGoalTask, ReachTask, RememberSideTask, OccludedReachTask,
-        RememberColorTask,
+        RememberColorTask, UncoveredReachTask,
     )
 }  # fmt: skip
 TASK_NAMES: tuple[str, ...] = tuple(TASKS)
