@@ -3,6 +3,7 @@ and the trace checked against real float32 runs on this CPU.
 
     .venv/bin/python benchmarks/paper_memory.py --out benchmarks/results/paper_memory.json
     .venv/bin/python benchmarks/paper_memory.py --check --out benchmarks/results/paper_memory_check_cpu.json
+    .venv/bin/python benchmarks/paper_memory.py --preset --out benchmarks/results/paper_memory_preset.json
 
 The plan traces one steady-state `lerobot-train` step (forward, backward, gradient clipping, AdamW step,
 zero_grad; the optimizer states exist before it) of the paper preset's architecture at per-process batch 1 and
@@ -14,13 +15,16 @@ zero_grad; the optimizer states exist before it) of the paper preset's architect
 Parameters are fake tensors (torch's FakeTensorMode): every op runs on shapes alone, so 4.2 B parameters cost
 no memory here. A dispatch mode counts the bytes of every storage an op creates until its last tensor dies; the
 peak of each phase (forward, backward, optimizer) is affine in the batch (activations are per sample), so the
-two batches give the largest per-process batch that fits the budget, which is then traced directly to check.
+two batches give the largest per-process batch that fits the budget, which is then traced directly to check
+(where it overshoots, the fit through batch 1 and the traced batch gives the next one to trace).
 AdamW runs with `foreach=True`, what torch picks on CUDA: its update holds one state-sized temporary.
 
 The budget (`--budget-gib`, 70) is what `torch.cuda.max_memory_allocated` may reach on an 80 GB card
 (79.6 GiB): the rest is for the CUDA context, cuBLAS workspaces and the caching allocator's fragmentation,
 which no trace sees. Kernels are the CPU's: scaled-dot-product attention traces as the fused CPU kernel, which
 keeps no L x L matrix for backward, as the fused CUDA kernels do not.
+
+`--preset` traces the paper preset itself: its per-process batch, precision, checkpointing and prior.
 
 `--check` runs the same step for real, in float32 with the warm prior, at 1, 2 and 4 VLM layers of the real
 width (the vision tower cut to `--check-vision-depth` blocks so that it fits this machine), each in a fresh
@@ -216,11 +220,12 @@ def traced(b: int, **config) -> dict:
     return out
 
 
-def largest_batch(one: dict, two: dict, budget: float) -> int:
-    """Per phase peak(B) = a + s B from batches 1 and 2; the largest B with every phase inside the budget."""
+def largest_batch(one: dict, other: dict, b_other: int, budget: float) -> int:
+    """Per phase peak(B) = a + s B through batch 1 and batch `b_other`; the largest B with every phase inside the
+    budget."""
     best = None
     for phase, p1 in one["phase_peak_gib"].items():
-        slope = two["phase_peak_gib"][phase] - p1
+        slope = (other["phase_peak_gib"][phase] - p1) / (b_other - 1)
         if p1 > budget:
             return 0
         if slope > 1e-6:
@@ -234,18 +239,38 @@ def plan(budget: float) -> dict:
     for precision, ckpt, prior in itertools.product(PRECISIONS, (False, True), PRIORS):
         setting = dict(dtype=precision, gradient_checkpointing=ckpt, train_prior_mode=prior)
         one, two = traced(1, **setting), traced(2, **setting)
-        b_max = largest_batch(one, two, budget)
+        fit = largest_batch(one, two, 2, budget)
+        slopes = {k: two["phase_peak_gib"][k] - v for k, v in one["phase_peak_gib"].items()}
         row = {**setting, "parameters_gib": round(one["parameters_gib"], 2),
-               "per_sample_gib": round(max(two["phase_peak_gib"].values()) - max(one["phase_peak_gib"].values()), 3),
+               "per_sample_gib": round(max(slopes.values()), 3),  # the steepest phase: activations
                "peak_gib_at_batch": {"1": round(one["peak_gib"], 2), "2": round(two["peak_gib"], 2)},
-               "peak_phase_at_batch_2": max(two["phase_peak_gib"], key=two["phase_peak_gib"].get),
-               "largest_batch": b_max}
-        if b_max >= 2:  # the extrapolation checked by tracing the batch it picks
-            at = traced(b_max, **setting)
-            row["peak_gib_at_batch"][str(b_max)] = round(at["peak_gib"], 2)
-            row["fits_at_largest_batch"] = at["peak_gib"] <= budget
+               "affine_fit_batch": fit}
+        b, tried = fit, set()
+        while b >= 2 and b not in tried:  # the extrapolation checked by tracing the batch it picks
+            tried.add(b)
+            at = traced(b, **setting)
+            row["peak_gib_at_batch"][str(b)] = round(at["peak_gib"], 2)
+            row["peak_phase"] = max(at["phase_peak_gib"], key=at["phase_peak_gib"].get)
+            if at["peak_gib"] <= budget:
+                break
+            # Overshot (the peak grows faster than batches 1 and 2 said): refit through batch 1 and this one.
+            b = min(b - 1, largest_batch(one, at, b, budget))
+        row["largest_batch"] = b if fit >= 1 else 0
         rows.append(row)
     return {"budget_gib": budget, "rows": rows}
+
+
+def preset_point(budget: float) -> dict:
+    """The paper preset itself (its per-process batch, precision, checkpointing and prior), traced."""
+    preset = json.loads(PRESET.read_text())
+    fields = preset["policy"]
+    setting = dict(dtype=fields["dtype"], gradient_checkpointing=fields.get("gradient_checkpointing", False),
+                   train_prior_mode=fields["train_prior_mode"])
+    at = traced(preset["batch_size"], **setting)
+    return {"budget_gib": budget, "batch_size": preset["batch_size"], **setting,
+            "peak_gib": round(at["peak_gib"], 2),
+            "phase_peak_gib": {k: round(v, 2) for k, v in at["phase_peak_gib"].items()},
+            "fits": at["peak_gib"] <= budget}
 
 
 def child(a) -> None:
@@ -299,6 +324,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--budget-gib", type=float, default=70.0)
     p.add_argument("--check", action="store_true", help="trace against real float32 runs at reduced depth")
+    p.add_argument("--preset", action="store_true", help="trace the paper preset at its own batch and switches")
     p.add_argument("--check-layers", default="1,2,4", help="VLM depths of the check; the last is held out")
     p.add_argument("--check-vision-depth", type=int, default=4)
     p.add_argument("--check-batch", type=int, default=8)
@@ -316,6 +342,9 @@ def main(argv: list[str] | None = None) -> None:
         result = check([int(x) for x in a.check_layers.split(",")], a.check_vision_depth, a.check_batch)
         command = (f"python benchmarks/paper_memory.py --check --check-layers {a.check_layers} "
                    f"--check-vision-depth {a.check_vision_depth} --check-batch {a.check_batch}")
+    elif a.preset:
+        result = preset_point(a.budget_gib)
+        command = f"python benchmarks/paper_memory.py --preset --budget-gib {a.budget_gib:g}"
     else:
         result = plan(a.budget_gib)
         command = f"python benchmarks/paper_memory.py --budget-gib {a.budget_gib:g}"

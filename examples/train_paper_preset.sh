@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # Train the paper preset (Qwen2.5-VL-3B backbone, Appendix A settings: heads rep/pred/geo, warm training prior)
 # on any LeRobotDataset, on a GPU. First the teacher features the heads need, then lerobot-train.
+# One process at the preset's per-process batch 128, bf16 VLM storage, gradient checkpointing: planned to peak at
+# about 53 GiB of an 80 GB card (benchmarks/results/paper_memory_preset.json). The paper's global batch 256 needs
+# two such processes: examples/multi_gpu.sh.
 # BACKBONE: a local folder with the Qwen2.5-VL-3B-Instruct weights (or a repo id already in the HF cache).
 # DEPTH_MODEL: a local transformers depth-estimation model for real-robot data; unset for suite recordings,
 #   whose rendered depth is the teacher (sim_geometry).

@@ -72,9 +72,10 @@ def test_scene_sensitivity_tool_reports_policy_blind_and_expert_spread(checkpoin
 
 
 PAPER = ROOT / "policy_configs" / "evoscene_paper.json"
-# The paper preset's recipe (hooks, weights, warm prior, horizon) at tiny sizes: only sizes and devices change.
+# The paper preset's recipe (hooks, weights, warm prior, horizon, bf16 storage, gradient checkpointing) at tiny
+# sizes: only sizes and devices change.
 PAPER_AT_TINY_SIZES = [
-    "--policy.pretrained_backbone_path=null", "--policy.device=cpu", "--policy.dtype=float32",
+    "--policy.pretrained_backbone_path=null", "--policy.device=cpu",
     "--policy.image_size=56", "--policy.scratch.vlm_hidden_size=64", "--policy.scratch.vlm_num_layers=2",
     "--policy.scratch.vlm_num_heads=4", "--policy.scratch.vlm_num_kv_heads=2", "--policy.scratch.vlm_intermediate_size=128",
     "--policy.scratch.vision_depth=1", "--policy.scratch.vision_hidden_size=32", "--policy.scratch.vision_num_heads=2",
@@ -94,6 +95,7 @@ def test_paper_recipe_trains_every_loss_through_lerobot_train(dataset, tmp_path)
                         args=["--dataset.repo_id=local/pick_place", f"--dataset.root={dataset}", *PAPER_AT_TINY_SIZES])
     p = cfg.policy
     assert p.loss_hooks == ["rep", "pred", "geo"] and p.train_prior_mode == "warm"
+    assert p.dtype == "bfloat16" and p.gradient_checkpointing  # the preset's own switches, not overridden
     precompute_teachers(dataset, "local/pick_place", teacher=p.teacher, image_size=p.image_size,
                         template_bank_size=p.template_bank_size, scene_decoder_tokens=p.scene_decoder_tokens,
                         output=tmp_path / "teacher.safetensors")

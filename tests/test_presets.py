@@ -74,6 +74,7 @@ APPENDIX_A = {
     "backbone": "qwen2_5_vl",
     "pretrained_backbone_path": "Qwen/Qwen2.5-VL-3B-Instruct",
     "dtype": "bfloat16",  # bf16 storage; the action expert runs in fp32 whatever this says
+    "gradient_checkpointing": True,  # what fits one 80 GB card (benchmarks/results/paper_memory.json)
     "image_size": 224,
     "n_obs_slots": 8,
     "n_prior_slots": 16,
@@ -99,7 +100,7 @@ def test_paper_preset_is_the_papers_recipe_through_lerobots_parser():
     policy = cfg.policy
     for field, value in APPENDIX_A.items():
         assert getattr(policy, field) == value, (field, getattr(policy, field), value)
-    assert (cfg.batch_size, cfg.steps) == (256, 20_000)  # effective batch 256 on one process; 20k updates
+    assert cfg.steps == 20_000  # 20k updates of the global batch 256 (examples/multi_gpu.sh's processes)
     opt = policy.get_optimizer_preset()
     assert type(opt).__name__ == "AdamWConfig" and opt.lr == 1e-4
     assert policy.get_scheduler_preset() is None  # constant learning rate
@@ -112,3 +113,23 @@ def test_tiny_preset_says_what_it_trains():
                         args=["--dataset.repo_id=local/x"])
     # No training-only heads and the cold prior unless asked (the demo adds the heads): README's Presets row.
     assert cfg.policy.loss_hooks == [] and cfg.policy.train_prior_mode == "cold"
+
+
+def test_the_paper_preset_fits_the_memory_plan_and_multi_gpu_reaches_the_global_batch():
+    """The per-process batch is one the plan says fits an 80 GB card with the preset's switches, and
+    examples/multi_gpu.sh's defaults run that batch on as many processes as make the paper's 256."""
+    import re
+
+    root = PRESETS[0].parents[1]
+    preset = json.loads((root / "policy_configs" / "evoscene_paper.json").read_text())
+    fields = preset["policy"]
+    plan = json.loads((root / "benchmarks" / "results" / "paper_memory.json").read_text())
+    (row,) = [r for r in plan["rows"] if (r["dtype"], r["gradient_checkpointing"], r["train_prior_mode"]) ==
+              (fields["dtype"], fields["gradient_checkpointing"], fields["train_prior_mode"])]
+    assert 1 <= preset["batch_size"] <= row["largest_batch"], (preset["batch_size"], row)
+    script = (root / "examples" / "multi_gpu.sh").read_text()
+    defaults = dict(re.findall(r"\$\{(NUM_GPUS|PER_GPU_BATCH):-(\d+)\}", script))
+    assert int(defaults["PER_GPU_BATCH"]) == preset["batch_size"]
+    assert int(defaults["NUM_GPUS"]) * preset["batch_size"] == 256
+    # The precision comes from the policy's dtype (lerobot-train's accelerator reads it), not from the launcher.
+    assert "--mixed_precision" not in script

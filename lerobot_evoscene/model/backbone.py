@@ -102,6 +102,10 @@ class QwenVLBackbone(nn.Module):
         self.register_buffer("pixel_std", torch.tensor(OPENAI_CLIP_STD).view(1, 3, 1, 1), persistent=False)
         if cfg.freeze_vision_encoder:
             self.vlm.visual.requires_grad_(False)
+        if cfg.gradient_checkpointing:
+            # The vision tower keeps no cache, so transformers' own per-block checkpointing serves (in training
+            # only); the language layers are checkpointed in _checkpointed_prefix, which keeps their KV.
+            self.vlm.visual.gradient_checkpointing_enable({"use_reentrant": False})
 
     @staticmethod
     def _load_pretrained(path: str, rope_theta: float = 0.0) -> Qwen2_5_VLModel:
