@@ -315,8 +315,8 @@ class EvoSceneConfig(PreTrainedConfig):
     # lerobot-train then autocasts in bf16); "mixed_bfloat16": float32 weights (the optimizer updates a float32
     # master copy) with the VLM's forward autocast to bf16.
     dtype: str = "float32"
-    # Recompute each VLM and expert layer in the backward pass instead of keeping its activations: training
-    # memory for about a third more compute. Training only; inference is unchanged.
+    # Recompute each VLM layer, vision block and expert layer in the backward pass instead of keeping its
+    # activations: training memory for about a third more compute. Training only; inference is unchanged.
     gradient_checkpointing: bool = False
 
     # --- optimizer (Appendix A: AdamW, constant lr 1e-4) --------------------------------------------
