@@ -6,11 +6,13 @@
 Each mode trains EvoScene full (`policy_configs/ablation_full.json`: rep, pred, geo, recurrent prior at
 inference; 16-step chunks, 4 actions per call) with LeRobot's `lerobot-train` on one Rand recording of the task
 and the same step budget, differing only in `train_prior_mode` (cold, warm, stored, bptt: see
-configuration_evoscene.py). Every checkpoint then runs `lerobot-eval` four times on the same evaluation seeds:
+configuration_evoscene.py). Every checkpoint then runs `lerobot-eval` once per evaluation, on the same seeds:
 
   - recurrent:          as deployed, the written-back prior carried from call to call;
   - cold_prior:         `--policy.prior_mode=cold`: every call starts from the first-chunk prior (no memory);
   - dropped_after_cue:  recurrent, with every view black from the step the cue goes out (`drop_views@cue`);
+  - dropped_after_cue_cold, dropped_after_cue_donor: the same camera failure from the cold and from a donor's
+                        prior (on uncovered_reach, the camera-failure test);
   - blind:              every view dropped at every step (`--env.view_dropout=1.0`);
   - donor_prior:        recurrent, but each episode's chunks start from another episode's carried prior at the
                         same step (the paper's donor-prior test, lerobot_evoscene/prior_donor.py);
@@ -78,9 +80,14 @@ EVALS: dict[str, tuple[float, tuple[str, ...]]] = {
     "dropped_after_cue": (0.0, ("--env.events=drop_views@cue",)),
     "blind": (1.0, ()),
     "donor_prior": (0.0, ("--policy.inference.prior_source=donor",)),
+    # The cameras fail from the cue's end: the cold and the donor prior against the carried one, same episodes.
+    "dropped_after_cue_cold": (0.0, ("--env.events=drop_views@cue", "--policy.prior_mode=cold")),
+    "dropped_after_cue_donor": (0.0, ("--env.events=drop_views@cue", "--policy.inference.prior_source=donor")),
 }
 # Paired over the same episodes in the report: (name, against)
 PAIRS = (("recurrent", "cold_prior"), ("recurrent", "donor_prior"))
+# The camera-failure table's pairs: the carried prior against the cold and a donor's, every view lost after the cue.
+CAMERA_FAILURE_PAIRS = (("dropped_after_cue", "dropped_after_cue_cold"), ("dropped_after_cue", "dropped_after_cue_donor"))
 # The donor test with one view replaced by another episode's frame, or blanked (`--donor-view`): own against
 # donor prior under each, as in the evidence runner (its all-views pair is recurrent against donor_prior here).
 DONOR_VIEW_PAIRS = tuple(pair for name, pair in evidence.DONOR_PAIRS.items() if name != "all views")
@@ -207,7 +214,7 @@ def report(out: Path) -> dict:
         for name, e in c["evals"].items():
             entry[name] = evidence.success_rate(e["successes"])
         entry["recurrent_by_cue"] = success_by_cue(c["task"], c["evals"]["recurrent"]["successes"], c["eval_seed"])
-        for name, other in PAIRS + DONOR_VIEW_PAIRS:
+        for name, other in PAIRS + DONOR_VIEW_PAIRS + CAMERA_FAILURE_PAIRS:
             if name not in c["evals"] or other not in c["evals"]:
                 continue
             entry[f"{name}_vs_{other}"] = evidence.paired_difference(c["evals"][name]["successes"],
@@ -216,6 +223,7 @@ def report(out: Path) -> dict:
     # One family of comparisons per printed table: the main table's two columns, the donor-view table.
     evidence.holm_family([r[f"{n}_vs_{o}"] for r in rows for n, o in PAIRS if f"{n}_vs_{o}" in r])
     evidence.holm_family([r[f"{n}_vs_{o}"] for r in rows for n, o in DONOR_VIEW_PAIRS if f"{n}_vs_{o}" in r])
+    evidence.holm_family([r[f"{n}_vs_{o}"] for r in rows for n, o in CAMERA_FAILURE_PAIRS if f"{n}_vs_{o}" in r])
     result = {"cells": rows, "total_train_min": evidence.total_train_min(cells)}
     write_json(out / "report.json", result)
 
@@ -240,6 +248,17 @@ def report(out: Path) -> dict:
         if r["recurrent_by_cue"]:
             print(f"{r['task']} / {r['mode']} / seed {r['seed']}: recurrent successes by cue "
                   + ", ".join(f"{k} {v}" for k, v in r["recurrent_by_cue"].items()))
+    failures = [r for r in rows if any(f"{own}_vs_{other}" in r for own, other in CAMERA_FAILURE_PAIRS)]
+    if failures:
+        print("\n| task | training prior | seed | views kept | views lost after the cue: carried prior | cold prior "
+              "| donor prior | carried - cold (won/lost, p, Holm) | carried - donor | every view dropped | chance |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for r in failures:
+            print(f"| {r['task']} | {r['mode']} | {r['seed']} | {pc(r['recurrent'])} | {pc(r.get('dropped_after_cue'))} "
+                  f"| {pc(r.get('dropped_after_cue_cold'))} | {pc(r.get('dropped_after_cue_donor'))} | "
+                  f"{vs(r, 'dropped_after_cue_vs_dropped_after_cue_cold')} | "
+                  f"{vs(r, 'dropped_after_cue_vs_dropped_after_cue_donor')} | {pc(r.get('blind'))} | "
+                  f"{r['chance_pc']:.0f}% |")
     donors = [r for r in rows if any(f"{own}_vs_{other}" in r for own, other in DONOR_VIEW_PAIRS)]
     if donors:
         print("\n| task | training prior | seed | donor view | own prior, view replaced | donor prior, view replaced "

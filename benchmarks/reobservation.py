@@ -54,6 +54,7 @@ def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episo
     from lerobot_evoscene.envs.registration import GYM_IDS
     from lerobot_evoscene.model.scene_prefix import standardize
     from lerobot_evoscene.modeling_evoscene import EvoScenePolicy
+    from lerobot_evoscene.tools.diagnostics import action_gap as chunk_action_gap
     from lerobot_evoscene.tools.diagnostics import policy_batch
 
     cfg = EvoSceneConfig.from_pretrained(checkpoint)
@@ -80,11 +81,7 @@ def mismatch(checkpoint: Path, task: str, randomized: bool, interval: int, episo
                     cold_gap.append(float(((standardize(info["s_p"]) - standardize(cold)) ** 2).mean()))
                     carried_gap.append(float(info["prior_mismatch"].max()))
                     # The same chunk from both priors with one shared noise: what the prior does to the actions.
-                    torch.manual_seed(len(action_gap))
-                    noise = policy._noise(1, inp.state.device)
-                    a_carried, _ = policy._sample(inp, carried, noise)
-                    a_cold, _ = policy._sample(inp, policy.model.first_chunk_prior(1), noise)
-                    action_gap.append(float((a_carried - a_cold).abs().mean() / a_cold.abs().mean()))
+                    action_gap.append(chunk_action_gap(policy, batch, carried, seed=len(action_gap)))
             obs, _, terminated, truncated, _ = env.step(action)
             if terminated or truncated:
                 break

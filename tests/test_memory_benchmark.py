@@ -89,6 +89,23 @@ def test_report_pairs_recurrent_with_cold_prior_on_the_same_episodes(tmp_path):
     assert lo < 75.0 < hi and r["total_train_min"] == 2.0
 
 
+def test_the_camera_failure_table_pairs_the_carried_prior_with_cold_and_donor_under_lost_views(tmp_path, capsys):
+    cold = memory.EVALS["dropped_after_cue_cold"][1]
+    donor = memory.EVALS["dropped_after_cue_donor"][1]
+    assert "--env.events=drop_views@cue" in cold and "--policy.prior_mode=cold" in cold
+    assert "--env.events=drop_views@cue" in donor and "--policy.inference.prior_source=donor" in donor
+    _cell(tmp_path, "bptt_span", [True] * 4, [False] * 4, more={
+        "dropped_after_cue": [True, True, True, False], "dropped_after_cue_cold": [False, False, True, False],
+        "dropped_after_cue_donor": [True, True, False, True]})
+    (c,) = memory.report(tmp_path)["cells"]
+    # Its own Holm family, the table's two comparisons: p = 0.5 doubled.
+    assert c["dropped_after_cue_vs_dropped_after_cue_cold"] == {"diff_pc": 50.0, "won": 2, "lost": 0,
+                                                                "sign_test_p": 0.5, "holm_p": 1.0}
+    assert c["dropped_after_cue_vs_dropped_after_cue_donor"] == {"diff_pc": 0.0, "won": 1, "lost": 1,
+                                                                 "sign_test_p": 1.0, "holm_p": 1.0}
+    assert "| views kept | views lost after the cue: carried prior |" in capsys.readouterr().out
+
+
 def test_report_names_a_sign_test_below_its_printed_precision(tmp_path, capsys):
     _cell(tmp_path, "bptt", [True] * 20, [False] * 20)
     r = memory.report(tmp_path)

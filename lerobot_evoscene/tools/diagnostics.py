@@ -38,6 +38,18 @@ def policy_batch(pre, env, obs) -> dict:
     return pre(batch)
 
 
+@torch.no_grad()
+def action_gap(policy, batch: dict, carried: torch.Tensor, seed: int) -> float:
+    """The same chunk denoised from the carried and from the cold (first-chunk) prior with one shared noise:
+    mean |difference| over mean |action| (0: the prior does not reach the actions)."""
+    inp = policy._inputs(batch, training=False)
+    torch.manual_seed(seed)
+    noise = policy._noise(1, inp.state.device)
+    a_carried, _ = policy._sample(inp, carried, noise)
+    a_cold, _ = policy._sample(inp, policy.model.first_chunk_prior(1), noise)
+    return float((a_carried - a_cold).abs().mean() / a_cold.abs().mean())
+
+
 def policy_step_action(policy, pre, post, env, obs) -> np.ndarray:
     """The action `policy` takes on one raw env observation, through its pre- and post-processors."""
     with torch.inference_mode():
