@@ -52,6 +52,8 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_leaves
 from torch.utils.weak import WeakIdKeyDictionary
 
+from lerobot_evoscene.tools.result_file import write_json
+
 REPO = Path(__file__).resolve().parents[1]
 PRESET = REPO / "policy_configs" / "evoscene_paper.json"
 VIEWS = ("head", "wrist", "external")
@@ -349,11 +351,9 @@ def main(argv: list[str] | None = None) -> None:
         result = plan(a.budget_gib)
         command = f"python benchmarks/paper_memory.py --budget-gib {a.budget_gib:g}"
     result = {"command": command, "torch": torch.__version__, "seconds": round(time.time() - t), **result}
-    text = json.dumps(result, indent=1)
-    print(text)
+    print(json.dumps(result, indent=1))
     if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(text + "\n")
+        write_json(a.out, result)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from memory_replay import add_replay_args, load_replay, policy_overrides  # noqa: E402
 
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
+
 THRESHOLD = 0.05  # the gap under which the carried prior is taken not to reach the actions
 
 
@@ -70,11 +72,9 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
     result = {"checkpoint": str(a.checkpoint), "task": a.task, "events": a.events, "episodes": a.episodes,
               "seed": a.seed, "policy_args": a.policy_arg, "threshold": THRESHOLD, **measure(a)}
-    text = json.dumps(result, indent=1)
-    print(text)
+    print(json.dumps(result, indent=1))
     if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(text + "\n")
+        write_json(a.out, result)
 
 
 if __name__ == "__main__":
