@@ -481,6 +481,9 @@ class UncoveredReachTask(OccludedReachTask):
 
     name = "uncovered_reach"
     instruction = "remember where the green marker is, then touch it"
+    # Nothing in view marks the decision step, so a policy may set off late (a tiny checkpoint with every view
+    # kept left at step 32-36 whatever its timeline): twice occluded_reach's margin for the reach itself.
+    reach_budget = 2 * OccludedReachTask.reach_budget
     touch_height = TABLE_TOP_Z + 2 * OccludedReachTask.puck_half_height + 0.02  # fingers just above the puck
     guess_half = OCCLUDER_HALF[0]  # the area a guess may land in: occluded_reach's cover top
 
