@@ -7,8 +7,9 @@
 Keys (see ``lerobot_evoscene.keys``): ``observation.images.{head,wrist,external}`` (video),
 ``observation.state`` float32 (10,), ``action`` float32 (4,). Teacher data
 ``teacher.{depth,intrinsics,extrinsics}.<view>`` (and ``teacher.objects.<view>`` with ``--teacher-objects``)
-goes to ``<root>/teacher_data/`` beside the dataset (see ``lerobot_evoscene.data.teacher_data``). Read videos back with LeRobot's default decoder
-(``lerobot_evoscene.data.video.video_backend()``: torchcodec where FFmpeg loads, else pyav).
+goes to ``<root>/teacher_data/`` beside the dataset (see ``lerobot_evoscene.data.teacher_data``). Read videos
+back with LeRobot's default decoder (``lerobot_evoscene.data.video.video_backend()``: torchcodec where FFmpeg
+loads, else pyav).
 Each episode's event schedule (``--events`` plus the task's own) and hidden facts go to
 ``<root>/meta/evoscene_events/`` (see ``lerobot_evoscene.data.episode_events``).
 """

@@ -33,7 +33,7 @@ def geom_classes(scene) -> np.ndarray:
     return out
 
 
-def object_class_map(scene, geom_ids: np.ndarray) -> np.ndarray:
-    """(R, R) geom ids of a segmentation render (-1: none) -> (R, R) float32 classes (0: no task object)."""
-    classes = geom_classes(scene)
+def object_class_map(classes: np.ndarray, geom_ids: np.ndarray) -> np.ndarray:
+    """(R, R) geom ids of a segmentation render (-1: none) and `geom_classes` -> (R, R) float32 classes (0: no
+    task object)."""
     return np.where(geom_ids >= 0, classes[np.clip(geom_ids, 0, None)], 0).astype(np.float32)

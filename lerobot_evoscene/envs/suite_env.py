@@ -11,8 +11,9 @@ occluder or drop views at given steps; the episode's schedule (the env's plus th
 ``env.episode_events``. With none, nothing differs from an env without the mechanism.
 
 Teacher data (depth, intrinsics, extrinsics per view, and on request task-object classes) comes from
-:meth:`EvoSceneFetchEnv.teacher_frame`, rendered only when asked for. Privileged task state (object poses) is reachable through ``env.scene``
-and ``env.task_obj`` for the scripted experts; it is never part of the observation.
+:meth:`EvoSceneFetchEnv.teacher_frame`, rendered only when asked for. Privileged task state (object poses) is
+reachable through ``env.scene`` and ``env.task_obj`` for the scripted experts; it is never part of the
+observation.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from lerobot_evoscene.envs.events import (  # noqa: E402
     resolve_anchors,
 )
 from lerobot_evoscene.envs.fetch_scene import FetchScene, MultiViewCamera  # noqa: E402
-from lerobot_evoscene.envs.object_classes import object_class_map  # noqa: E402
+from lerobot_evoscene.envs.object_classes import geom_classes, object_class_map  # noqa: E402
 from lerobot_evoscene.envs.rendering import MSAA_SAMPLES  # noqa: E402
 from lerobot_evoscene.envs.tasks import Task, make_task  # noqa: E402
 
@@ -172,17 +173,16 @@ class EvoSceneFetchEnv(gym.Env):
         occluded = privileged and OCCLUDER in self.scene.spec.object_names()
         with self.scene.without(OCCLUDER) if occluded else nullcontext(), \
                 self.task_obj.privileged_scene(self.scene) if privileged else nullcontext():
-            depth = {v: self.camera.depth(data, v) for v in VIEWS}
-            classes = {v: object_class_map(self.scene, self.camera.segmentation(data, v)) for v in VIEWS} \
-                if objects else {}
-        frame = {
-            v: {
-                "depth": depth[v],
-                "intrinsics": self.camera.intrinsics(v),
-                "extrinsics": self.camera.extrinsics(data, v),
+            frame = {
+                v: {
+                    "depth": self.camera.depth(data, v),
+                    "intrinsics": self.camera.intrinsics(v),
+                    "extrinsics": self.camera.extrinsics(data, v),
+                }
+                for v in VIEWS
             }
-            for v in VIEWS
-        }
-        for v, c in classes.items():
-            frame[v]["objects"] = c
+            if objects:
+                classes = geom_classes(self.scene)  # one colour lookup per frame, for every view
+                for v in VIEWS:
+                    frame[v]["objects"] = object_class_map(classes, self.camera.segmentation(data, v))
         return frame

@@ -484,8 +484,8 @@ class UncoveredReachTask(OccludedReachTask):
     # Nothing in view marks the decision step, so a policy may set off late (a tiny checkpoint with every view
     # kept left at step 32-36 whatever its timeline): twice occluded_reach's margin for the reach itself.
     reach_budget = 2 * OccludedReachTask.reach_budget
+    # occluded_reach's touch rule at the puck's height: a guess is going down within its cover's footprint.
     touch_height = TABLE_TOP_Z + 2 * OccludedReachTask.puck_half_height + 0.02  # fingers just above the puck
-    guess_half = OCCLUDER_HALF[0]  # the area a guess may land in: occluded_reach's cover top
 
     def scene_spec(self):
         from lerobot_evoscene.envs.fetch_scene import Marker, SceneSpec
@@ -494,12 +494,6 @@ class UncoveredReachTask(OccludedReachTask):
 
     def events(self):
         return ()
-
-    def touch(self, scene):
-        grip = scene.grip_pos()
-        ok = self.near(scene, self.target())
-        down = bool(np.all(np.abs(grip[:2] - self.cover_xy) < self.guess_half) and grip[2] < self.touch_height)
-        return ok, ok or down
 
 
 class RememberColorTask(MemoryTask):

@@ -59,4 +59,3 @@ class SimObjectsTeacher(SimGeometryTeacher):
 
     def signature(self) -> dict[str, str]:
         return {**super().signature(), "object_classes": ",".join(OBJECT_CLASSES)}
-
