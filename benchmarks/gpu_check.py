@@ -33,7 +33,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from chunk_latency import make_obs  # noqa: E402
-from paper_memory import PRESET, optimizer, paper_config, training_batch  # noqa: E402
+from paper_memory import PRESET, optimizer, paper_config, training_batch, training_step  # noqa: E402
 
 TARGETS = {"chunk_ms": 120.0, "inference_gb": 10.0, "train_step_gib": 70.0}
 # --reduced: the preset's recipe and switches at the tiny test sizes, so every line runs on CPU in about a minute.
@@ -164,22 +164,16 @@ def train_step(device: str, size: dict, batch_size: int | None, out: dict) -> No
             hook.bind_teacher_cache(cache)
         opt, clip = optimizer(policy)
         batch = {k: v.to(device) for k, v in training_batch(policy.config, b).items()}
-        autocast = policy.config.dtype == "bfloat16"  # as lerobot-train's accelerator does
         seconds = []
         for _ in range(2):  # the first step makes the optimizer states
             sync(device)
             t = time.perf_counter()
-            with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=autocast):
-                loss, _ = policy.forward(batch)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(policy.get_optim_params(), clip)
-            opt.step()
-            opt.zero_grad()
+            loss = training_step(policy, batch, opt, clip)
             sync(device)
             seconds.append(time.perf_counter() - t)
         cfg = policy.config
         return {"batch": b, "dtype": cfg.dtype, "gradient_checkpointing": cfg.gradient_checkpointing,
-                "train_prior_mode": cfg.train_prior_mode, "loss": round(loss.detach().item(), 4),
+                "train_prior_mode": cfg.train_prior_mode, "loss": round(loss.item(), 4),
                 "step_s": round(seconds[-1], 2), "peak_gib": round(peak_gib(device), 2)}
 
     section("train_step", out, device, step)

@@ -26,7 +26,7 @@ keeps no L x L matrix for backward, as the fused CUDA kernels do not.
 
 `--preset` traces the paper preset itself: its per-process batch, precision, checkpointing and prior.
 
-`--check` runs the same step for real, in float32 with the warm prior, at 1, 2 and 4 VLM layers of the real
+`--check` runs the same step for real, in float32 without checkpointing and with the warm prior, at 1, 2 and 4 VLM layers of the real
 width (the vision tower cut to `--check-vision-depth` blocks so that it fits this machine), each in a fresh
 process whose peak resident memory above its pre-build baseline is the measurement. The CPU overhead the trace
 cannot see (allocator slack, oneDNN scratch) is calibrated as one constant on the 1- and 2-layer points; the
@@ -182,6 +182,25 @@ def optimizer(policy):
     return torch.optim.AdamW(policy.get_optim_params(), foreach=True, **kwargs), preset.grad_clip_norm
 
 
+def training_step(policy, batch, opt, clip: float, until: str = "optimizer", phase=lambda name: None):
+    """One lerobot-train step: forward (its accelerator autocasts a bf16 policy in bf16), backward, gradient
+    clipping, the optimizer step and zero_grad; `until="backward"` stops before the optimizer. `phase(name)` is
+    called as each phase starts. Returns the loss, detached."""
+    device_type = next(policy.parameters()).device.type
+    phase("forward")
+    with torch.autocast(device_type, dtype=torch.bfloat16, enabled=policy.config.dtype == "bfloat16"):
+        loss, _ = policy.forward(batch)
+    phase("backward")
+    loss.backward()
+    loss = loss.detach()
+    if until == "optimizer":
+        phase("optimizer")
+        torch.nn.utils.clip_grad_norm_(policy.get_optim_params(), clip)
+        opt.step()
+        opt.zero_grad()
+    return loss
+
+
 def step_memory(policy, batch, until: str = "optimizer") -> dict:
     """One steady-state training step: each phase's peak of parameters, optimizer states and what the step
     allocates (activations, gradients, temporaries)."""
@@ -191,21 +210,10 @@ def step_memory(policy, batch, until: str = "optimizer") -> dict:
         p.grad = torch.zeros_like(p)
     opt.step()
     opt.zero_grad()
-    autocast = policy.config.dtype == "bfloat16"  # lerobot-train's accelerator autocasts bf16 policies
     states = [v for state in opt.state.values() for v in state.values() if torch.is_tensor(v)]
     tracker = LiveBytes(itertools.chain(policy.parameters(), policy.buffers(), states))
     with ScalarReads(), tracker:
-        tracker.phase = "forward"
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-            loss, _ = policy.forward(batch)
-        tracker.phase = "backward"
-        loss.backward()
-        del loss
-        if until == "optimizer":
-            tracker.phase = "optimizer"
-            torch.nn.utils.clip_grad_norm_(params, clip)
-            opt.step()
-            opt.zero_grad()
+        training_step(policy, batch, opt, clip, until, phase=lambda name: setattr(tracker, "phase", name))
     param_bytes = sum(p.numel() * p.element_size() for p in policy.parameters())
     static = param_bytes + sum(t.numel() * t.element_size() for t in states)
     return {"parameters_gib": param_bytes / GIB, "optimizer_states_gib": (static - param_bytes) / GIB,
@@ -275,9 +283,14 @@ def preset_point(budget: float) -> dict:
             "fits": at["peak_gib"] <= budget}
 
 
+QUANTITIES = {"step": "optimizer", "forward_backward": "backward"}  # what a child runs until
+# The check's step, whatever the preset's switches: float32, no checkpointing, the warm prior.
+CHECK_SETTING = dict(dtype="float32", gradient_checkpointing=False, train_prior_mode="warm")
+
+
 def child(a) -> None:
     """One real float32 step in this fresh process; prints peak resident memory above the pre-build baseline."""
-    cfg = paper_config(layers=a.layers, vision_depth=a.vision_depth, dtype="float32", train_prior_mode="warm")
+    cfg = paper_config(layers=a.layers, vision_depth=a.vision_depth, **CHECK_SETTING)
     batch = training_batch(cfg, a.batch)
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB -> GiB
     policy = build_policy(cfg, fake=False)
@@ -287,13 +300,10 @@ def child(a) -> None:
     print(json.dumps({"measured_gib": peak - base, "after_build_gib": built - base}))
 
 
-QUANTITIES = {"step": "optimizer", "forward_backward": "backward"}  # what a child runs until
-
-
 def check(layer_points: list[int], vision_depth: int, b: int) -> dict:
     """Per quantity (the whole step's peak; the peak before the optimizer, where activations weigh most):
     trace and measure each depth, calibrate the CPU overhead on all but the last depth, predict the last."""
-    setting = dict(vision_depth=vision_depth, dtype="float32", train_prior_mode="warm")
+    setting = dict(vision_depth=vision_depth, **CHECK_SETTING)
     result = {"batch": b, "vision_depth": vision_depth}
     for quantity, until in QUANTITIES.items():
         points = []
