@@ -26,8 +26,9 @@ keeps no L x L matrix for backward, as the fused CUDA kernels do not.
 
 `--preset` traces the paper preset itself: its per-process batch, precision, checkpointing and prior.
 
-`--check` runs the same step for real, in float32 without checkpointing and with the warm prior, at 1, 2 and 4 VLM layers of the real
-width (the vision tower cut to `--check-vision-depth` blocks so that it fits this machine), each in a fresh
+`--check` runs the same step for real, in float32 without checkpointing and with the warm prior, at 1, 2 and 4
+VLM layers of the real width (the vision tower cut to `--check-vision-depth` blocks so that it fits this
+machine), each in a fresh
 process whose peak resident memory above its pre-build baseline is the measurement. The CPU overhead the trace
 cannot see (allocator slack, oneDNN scratch) is calibrated as one constant on the 1- and 2-layer points; the
 4-layer point, not used to calibrate, is predicted from its trace plus that constant.
