@@ -74,9 +74,8 @@ def _rows(a: np.ndarray) -> list:
 def rollout(env, policy, pre, post, seed: int, drive: str) -> dict:
     """One episode; the policy's action and the expert's in the same state at every step. `drive` picks whose
     action is executed ("policy": lerobot-eval's rollout; "expert": the policy is only queried)."""
-    from lerobot.envs.utils import preprocess_observation
-
     from lerobot_evoscene.envs.experts import make_expert
+    from lerobot_evoscene.tools.diagnostics import policy_step_action
 
     expert = make_expert(env.task)
     policy.reset()
@@ -84,10 +83,7 @@ def rollout(env, policy, pre, post, seed: int, drive: str) -> dict:
     pol, exp, success, steps = [], [], False, 0
     for _ in range(env._max_episode_steps):
         e = expert(env)
-        batch = preprocess_observation(obs)
-        batch["task"] = [env.task_description]
-        with torch.inference_mode():
-            a = post(policy.select_action(pre(batch))).cpu().numpy()[0]
+        a = policy_step_action(policy, pre, post, env, obs)
         pol.append(a)
         exp.append(e)
         obs, _, terminated, truncated, info = env.step(a if drive == "policy" else e)
