@@ -1,6 +1,8 @@
 """What each policy costs on this machine: per-chunk latency at batch 1, training step time, parameters,
 checkpoint sizes and peak memory, for EvoScene tiny, the same model with no scene prefix, and LeRobot's ACT and
-Diffusion Policy sized as in benchmarks/evidence.py.
+Diffusion Policy sized as in benchmarks/evidence.py, and the camera-failure recipe (`evoscene_views_lost`: its
+chunk is a deployed call with the recurrent prior and the one-step write-back, its training step one unroll of
+6 calls, every later call blind).
 
     .venv/bin/python benchmarks/cost_table.py --out benchmarks/results/cost_table.json [--repeats 20]
 
@@ -35,7 +37,10 @@ from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 VIEWS = ("head", "wrist", "external")
 RES, STATE, ACTION, BATCH = 96, 10, 4, 8
-POLICY_ROWS = ("evoscene", "evoscene_no_prefix", "act", "diffusion")
+POLICY_ROWS = ("evoscene", "evoscene_no_prefix", "evoscene_views_lost", "act", "diffusion")
+# The camera-failure test unrolls uncovered_reach's cue-to-decision span of 6 calls (benchmarks/memory.py's
+# bptt_span); the evidence runner's views_lost row, on reach, 3.
+CAMERA_FAILURE_SPAN = 6
 
 
 def features():
@@ -45,15 +50,30 @@ def features():
 
 
 def overrides(args: tuple[str, ...]) -> dict:
-    """`--policy.x=v` arguments of an evidence row -> config fields (JSON values where they parse)."""
+    """`--policy.x=v` arguments of an evidence row -> config fields (JSON values where they parse); a dotted
+    name (`--policy.memory.x=v`) goes into its group's dict."""
     out = {}
     for a in args:
         key, value = a.removeprefix("--policy.").split("=", 1)
         try:
-            out[key] = tuple(json.loads(value)) if value.startswith("[") else json.loads(value)
+            value = tuple(json.loads(value)) if value.startswith("[") else json.loads(value)
         except json.JSONDecodeError:
-            out[key] = None if value == "null" else value
+            value = None if value == "null" else value
+        *groups, name = key.split(".")
+        into = out
+        for g in groups:
+            into = into.setdefault(g, {})
+        into[name] = value
     return out
+
+
+def views_lost_recipe() -> dict:
+    """The camera-failure recipe's deployed and unrolled stage as config fields: the evidence runner's views_lost
+    row over its ceiling's flags, unrolling the camera-failure span, with the recurrent prior on."""
+    fields = overrides((*ROWS["views_lost_ceiling"].train_args, *ROWS["views_lost"].train_args))
+    fields["memory"]["bptt_chunks"] = CAMERA_FAILURE_SPAN
+    fields["loss_hooks"] = list(fields["loss_hooks"])
+    return {**fields, "prior_mode": "recurrent"}
 
 
 def build(row: str, extra: dict | None = None):
@@ -69,6 +89,9 @@ def build(row: str, extra: dict | None = None):
         fields.update(chunk_size=CHUNK, n_action_steps=EXECUTED, input_features=inputs, output_features=outputs)
         if row == "evoscene_no_prefix":
             fields.update(scene_prefix=False, scene_tokens=False, prior_mode="cold")
+        if row == "evoscene_views_lost":
+            for k, v in views_lost_recipe().items():
+                fields[k] = {**fields.get(k, {}), **v} if isinstance(v, dict) else v
         return EvoScenePolicy(EvoSceneConfig.from_fields(**fields))
     if row == "act":
         from lerobot.policies.act.configuration_act import ACTConfig
@@ -96,6 +119,8 @@ def observation(policy, b: int) -> dict:
 
 def training_batch(policy) -> dict:
     cfg = policy.config
+    if getattr(cfg, "train_prior_mode", None) == "bptt":
+        return unrolled_batch(policy)
     batch = observation(policy, BATCH)
     steps = getattr(cfg, "n_obs_steps", 1)
     if hasattr(cfg, "horizon"):  # Diffusion Policy reads an observation history, even of one step
@@ -105,6 +130,25 @@ def training_batch(policy) -> dict:
     batch["action"] = torch.randn(BATCH, horizon, ACTION)
     batch["action_is_pad"] = torch.zeros(BATCH, horizon, dtype=torch.bool)
     batch["index"] = torch.arange(BATCH)
+    return batch
+
+
+def unrolled_batch(policy) -> dict:
+    """A BPTT sample as lerobot-train reads it: W frames P steps apart, (W-1)P + chunk_size actions, one episode
+    per row whose calls all lie inside it."""
+    cfg = policy.config
+    w, p = cfg.memory.bptt_chunks, cfg.warm_prior_period
+    batch = observation(policy, BATCH)
+    g = torch.Generator().manual_seed(1)
+    for k in [k for k in batch if k.startswith("observation.images")]:
+        batch[k] = torch.rand(BATCH, w, 3, RES, RES, generator=g)
+    batch["observation.state"] = torch.randn(BATCH, w, STATE, generator=g)
+    batch["observation.state_is_pad"] = torch.zeros(BATCH, w, dtype=torch.bool)
+    n = (w - 1) * p + cfg.chunk_size
+    batch["action"] = torch.randn(BATCH, n, ACTION, generator=g)
+    batch["action_is_pad"] = torch.zeros(BATCH, n, dtype=torch.bool)
+    batch["index"] = torch.arange(BATCH) * 100
+    batch["episode_index"] = torch.arange(BATCH)
     return batch
 
 

@@ -17,11 +17,16 @@ intervals, the chance level and paired differences against the baseline row on t
 `--evals` adds evaluation sets to every cell (`eval_sets`), run on the checkpoints already trained:
 `camera_dropout` (each view blanked per env step at 25 and 50%; every view blanked after the first
 re-observation), `donor` (the paper's own-versus-donor prior test, on rows that carry the prior) and
-`camera_failure` (memory tasks: every view black from the step the cue ends, `--env.events=drop_views@cue`).
+`camera_failure` (memory tasks: every view black from the step the cue ends, `--env.events=drop_views@cue`)
+and `views_lost` (all views, 50% per view and step, every view after the first re-observation). On rows
+that carry the prior, `camera_failure` and `views_lost` also run each condition with the cold and a donor's
+prior on the same episodes.
 
 Rows (ROWS below): the paper's ladder from the ablation presets, `prior` (the `geo` checkpoint evaluated with the
-recurrent prior on, never trained again), and LeRobot's ACT and Diffusion Policy from scratch (no download:
-`pretrained_backbone_weights=null`), sized for this CPU; each cell records its measured step time.
+recurrent prior on, never trained again), the views-lost recipe (`views_lost`, trained on from its
+`views_lost_ceiling` stage, whose time counts in its budget), and LeRobot's ACT and Diffusion Policy from
+scratch (no download: `pretrained_backbone_weights=null`), sized for this CPU; each cell records its measured
+step time.
 """
 
 from __future__ import annotations
@@ -55,6 +60,8 @@ class Row:
     policy_type: str | None = None  # a LeRobot policy, built from its own defaults plus `train_args`
     train_args: tuple[str, ...] = ()
     eval_of: str | None = None  # evaluate this row's checkpoint instead of training
+    init_of: str | None = None  # train on from this row's checkpoint (trained first, not evaluated)
+    steps: int | None = None  # this row's own lerobot-train steps; the runner's --steps otherwise
     eval_args: tuple[str, ...] = ()
     carries_prior: bool = False  # evaluated with the recurrent prior on, so the donor test applies
     note: str = ""
@@ -64,6 +71,13 @@ class Row:
 ACT_ARGS = ("--policy.pretrained_backbone_weights=null", f"--policy.chunk_size={CHUNK}",
             f"--policy.n_action_steps={EXECUTED}", "--policy.dim_model=128", "--policy.n_heads=4",
             "--policy.dim_feedforward=512", "--policy.n_encoder_layers=1", "--policy.n_vae_encoder_layers=1")
+# The unrolled stage of the views-lost recipe (without its ceiling's flags, which it inherits by --policy.path).
+VIEWS_LOST_UNROLL = (
+    "--policy.train_prior_mode=bptt", "--policy.memory.bptt_chunks=3", "--policy.scratch.keypoint_presence=true",
+    "--policy.memory.scene_noise_scale=0.0", "--policy.loss_hooks=[]", "--policy.memory.prior_carry=gated",
+    "--policy.memory.scene_to_state=true", "--policy.memory.scene_to_keypoints=true",
+    "--policy.memory.lost_view_recall_weight=1.0", "--policy.memory.hold_prior_when_blind=true",
+    "--policy.memory.train_views_lost=1.0", "--policy.memory.one_step_write_back=true")
 ROWS: dict[str, Row] = {
     "lingbot_vla": Row(preset="ablation_lingbot_vla.json", note="no scene prefix: a plain pi0.5-style VLA"),
     "baseline": Row(preset="ablation_baseline.json", note="scene prefix, no training-only heads, prior off"),
@@ -85,6 +99,18 @@ ROWS: dict[str, Row] = {
         '"kwargs": {"brightness": [0.0, 0.0]}}, "keep": {"weight": 0.5, "type": "Identity", "kwargs": {}}}'),
         note="LeRobot ACT as the act row, each view of each training sample blanked with probability 0.5 "
              "(dataset.image_transforms)"),
+    # The camera-failure recipe (docs/notebook/views_lost.md, variant 8) on a reach task: a cold-trained ceiling
+    # that reads the scene into its state, then unrolled calls whose later calls all see no view, with the prior
+    # gated, held while blind and trained toward the keypoints of the last call that saw.
+    "views_lost_ceiling": Row(preset="ablation_full.json", train_args=(
+        "--policy.train_prior_mode=cold", "--policy.scratch.keypoint_presence=true",
+        "--policy.memory.scene_to_state=true"),
+        note="the views-lost recipe's first stage: full's heads, cold training prior, keypoint presence, scene read "
+             "into the state"),
+    "views_lost": Row(preset="ablation_full.json", init_of="views_lost_ceiling", steps=400, carries_prior=True,
+        train_args=VIEWS_LOST_UNROLL, eval_args=("--policy.inference.action_noise_scale=0",),
+        note="the views-lost recipe: the ceiling unrolled 400 steps over 3 calls, every later call blind, "
+             "deployed with the one-step write-back, action noise 0"),
     # LeRobot's defaults but for the sizes the CPU budget sets: two observation steps, every frame sampled
     # (drop_n_last_frames defaults to 7, which never samples the final approach of a 17-frame reach episode),
     # down_dims 128/256/512, whose step costs what 32/64/128 costs (the ResNet dominates; 256/512/1024 costs
@@ -128,12 +154,13 @@ def eval_sets(donor_view: str) -> dict[str, dict[str, Condition]]:
     """Every cell runs "base"; `--evals` adds the others (the donor test only on rows that carry the prior)."""
     donor, replaced = "--policy.inference.prior_source=donor", f"--policy.inference.donor_view={donor_view}"
     blanked = f"--env.events=drop_view:{donor_view}@0"
+    # Each view blanked per env step; and every view blanked once the policy has re-observed once (it saw the
+    # frames of steps 0 and EXECUTED), so from then on only what it carries can guide it.
+    lost = {"dropout25": Condition(0.25), "dropout50": Condition(0.5),
+            "blind_after_first": Condition(env_args=(f"--env.events=drop_views@{EXECUTED + 1}",))}
     return {
         "base": {"trained": Condition(), "blind": Condition(1.0)},
-        # Each view blanked per env step; and every view blanked once the policy has re-observed once (it saw
-        # the frames of steps 0 and EXECUTED), so from then on only what it carries can guide it.
-        "camera_dropout": {"dropout25": Condition(0.25), "dropout50": Condition(0.5),
-                           "blind_after_first": Condition(env_args=(f"--env.events=drop_views@{EXECUTED + 1}",))},
+        "camera_dropout": lost,
         # The paper's App. G: own against another episode's prior at the same step, with all views (own =
         # "trained"), with one view replaced by another episode's frame, and with that view blanked.
         "donor": {"donor": Condition(policy_args=(donor,)),
@@ -143,7 +170,38 @@ def eval_sets(donor_view: str) -> dict[str, dict[str, Condition]]:
                   "donor_view_blanked": Condition(env_args=(blanked,), policy_args=(donor,))},
         # The camera-failure test (memory tasks): every view black from the step the cue ends.
         "camera_failure": {"dropped_after_cue": Condition(env_args=("--env.events=drop_views@cue",))},
+        # Views lost per step and after the first re-observation; on rows that carry a prior, each also with
+        # the cold and a donor's prior on the same episodes (the camera-failure pairs, on any task).
+        "views_lost": {"trained": Condition(), "dropout50": lost["dropout50"],
+                       "blind_after_first": lost["blind_after_first"]},
     }
+
+
+PRIOR_SOURCES = {"cold": "--policy.prior_mode=cold", "donor": "--policy.inference.prior_source=donor"}
+PRIOR_SOURCE_SETS = ("views_lost", "camera_failure")  # the sets a prior-carrying row also runs cold and donor
+
+
+def with_prior_sources(conditions: dict[str, Condition]) -> dict[str, Condition]:
+    """Each condition, and the same with the prior cold (`<name>_cold`) and a donor's (`<name>_donor`)."""
+    out = dict(conditions)
+    for name, c in conditions.items():
+        for source, arg in PRIOR_SOURCES.items():
+            out[f"{name}_{source}"] = Condition(c.dropout, c.env_args, (*c.policy_args, arg))
+    return out
+
+
+def set_conditions(donor_view: str, name: str, carries_prior: bool) -> dict[str, Condition]:
+    """One eval set's conditions for a row: none of the donor test without a carried prior, and the prior-source
+    sets with their cold and donor variants with one."""
+    if name == "donor" and not carries_prior:
+        return {}
+    conds = eval_sets(donor_view)[name]
+    return with_prior_sources(conds) if carries_prior and name in PRIOR_SOURCE_SETS else conds
+
+
+def every_condition(donor_view: str) -> dict[str, Condition]:
+    """Every condition a cell may have been evaluated under, by name."""
+    return {k: c for name in EVAL_SETS for k, c in set_conditions(donor_view, name, True).items()}
 
 
 EVAL_SETS = tuple(eval_sets("head"))
@@ -173,8 +231,7 @@ class Settings:
     msaa_samples: int | None = None  # render anti-aliasing of recording and evaluation; None: the suite's default
 
     def conditions(self, row: Row) -> dict[str, Condition]:
-        sets = eval_sets(self.donor_view)
-        return {k: c for name in self.evals if name != "donor" or row.carries_prior for k, c in sets[name].items()}
+        return {k: c for name in self.evals for k, c in set_conditions(self.donor_view, name, row.carries_prior).items()}
 
 
 def record(s: Settings, name: str) -> Path:
@@ -191,13 +248,14 @@ def record(s: Settings, name: str) -> Path:
     return root
 
 
-def train_args(s: Settings, row: Row, data: Path, name: str, seed: int, out: Path) -> list:
-    args = [f"--dataset.repo_id=local/{name}", f"--dataset.root={data}", f"--output_dir={out}", f"--steps={s.steps}",
-            f"--batch_size={s.batch_size}", f"--save_freq={s.steps}", f"--seed={seed}", "--wandb.enable=false",
+def train_args(s: Settings, row: Row, data: Path, name: str, seed: int, out: Path, init: Path | None = None) -> list:
+    steps = row.steps or s.steps
+    args = [f"--dataset.repo_id=local/{name}", f"--dataset.root={data}", f"--output_dir={out}", f"--steps={steps}",
+            f"--batch_size={s.batch_size}", f"--save_freq={steps}", f"--seed={seed}", "--wandb.enable=false",
             f"--log_freq={LOG_FREQ}"]
     if row.preset:
         args = [f"--config_path={CONFIGS / row.preset}", *args, f"--policy.chunk_size={CHUNK}",
-                f"--policy.n_action_steps={EXECUTED}"]
+                f"--policy.n_action_steps={EXECUTED}", *([f"--policy.path={init}"] if init else [])]
     else:
         args = [f"--policy.type={row.policy_type}", "--policy.device=cpu", "--policy.push_to_hub=false",
                 "--num_workers=1", *args]
@@ -239,9 +297,10 @@ def checkpoint_params(ckpt: Path) -> int:
         return sum(math.prod(f.get_slice(k).get_shape()) for k in f.keys())
 
 
-def train_once(s: Settings, row: Row, data: Path, name: str, seed: int, train_dir: Path) -> dict:
-    """lerobot-train of one row into `train_dir`, unless its `train.json` (beside it) says it ran: the command,
-    wall time, mean update and data seconds per step, parameters."""
+def train_once(s: Settings, row: Row, data: Path, name: str, seed: int, train_dir: Path,
+               init: Path | None = None) -> dict:
+    """lerobot-train of one row into `train_dir` (from the checkpoint `init`, if given), unless its `train.json`
+    (beside it) says it ran: the command, wall time, mean update and data seconds per step, parameters."""
     timing = train_dir.parent / "train.json"
     if timing.is_file():
         return json.loads(timing.read_text())
@@ -249,8 +308,9 @@ def train_once(s: Settings, row: Row, data: Path, name: str, seed: int, train_di
         import shutil
 
         shutil.rmtree(train_dir)
-    args = train_args(s, row, data, name, seed, train_dir)
+    args = train_args(s, row, data, name, seed, train_dir, init)
     prepare_teachers(row, args, data, name)
+    train_dir.parent.mkdir(parents=True, exist_ok=True)
     log = train_dir.parent / "train.log"
     wall = run_timed([BIN / "lerobot-train", *args], log)
     windows = [(float(u), float(d)) for u, d in LOG.findall(log.read_text())][1:]
@@ -298,7 +358,12 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
     if row.eval_of and not (train_dir.parent / "train.json").is_file():
         raise SystemExit(f"row {row_name!r} evaluates the {row.eval_of!r} checkpoint: run that row first "
                          f"(put it before {row_name!r} in --rows).")
-    train = train_once(s, ROWS[trained_by], data, name, seed, train_dir)
+    init_of, init_train, init = ROWS[trained_by].init_of, None, None
+    if init_of:  # the stage it starts from, trained once per task and seed; its time counts in this cell's budget
+        init_dir = s.out / name / init_of / f"seed{seed}" / "train"
+        init_train = train_once(s, ROWS[init_of], data, name, seed, init_dir)
+        init = init_dir / "checkpoints" / "last" / "pretrained_model"
+    train = train_once(s, ROWS[trained_by], data, name, seed, train_dir, init)
     todo = {k: (eval_command(s, cell, ckpt, folder / f"eval_{k}", c.dropout, (*row.eval_args, *c.policy_args,
                                                                              *c.env_args)), folder / f"eval_{k}.log")
             for k, c in runs.items() if not (folder / f"eval_{k}" / "eval_info.json").is_file()}
@@ -306,7 +371,7 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
     for i in range(0, len(batches), SIDE_BY_SIDE):
         run_side_by_side(dict(batches[i:i + SIDE_BY_SIDE]), env=SCRIPT_ENV)
     # Every evaluation this cell has had, including those of eval sets asked for by an earlier run.
-    known = {k: c for conds in eval_sets(s.donor_view).values() for k, c in conds.items()}
+    known = every_condition(s.donor_view)
     evals = {k: read_successes(folder / f"eval_{k}") for k in known
              if (folder / f"eval_{k}" / "eval_info.json").is_file()}
     steps, batch_size = trained_budget(train, s)
@@ -314,7 +379,8 @@ def run_cell(s: Settings, name: str, row_name: str, seed: int) -> dict:
               "row_note": row.note, "seed": seed, "steps": steps, "batch_size": batch_size,
               "episodes_recorded": s.episodes, "eval_seed": s.eval_seed, "chance": make_task(cell.task).chance,
               "trained_by": trained_by, "eval_args": list(row.eval_args), "donor_view": s.donor_view,
-              "conditions": {k: asdict(known[k]) for k in evals}, "train": train, "eval": evals}
+              "conditions": {k: asdict(known[k]) for k in evals}, "train": train, "eval": evals,
+              **({"init_of": init_of, "init_train": init_train} if init_of else {})}
     write_json(result_file, result)
     print(f"  trained {evals['trained']['pc_success']:.0f}%  every view dropped {evals['blind']['pc_success']:.0f}%"
           f"  ({evals['trained']['n']} episodes; training {train['train_wall_s'] / 60:.1f} min)", flush=True)
@@ -343,9 +409,14 @@ def _paired_cell(cells: list[dict], c: dict, row: str) -> dict | None:
                  and b["eval_seed"] == c["eval_seed"]), None)
 
 
+def cell_train_s(c: dict) -> float:
+    """A cell's training seconds, counting the stage it started from (`init_of`)."""
+    return c["train"]["train_wall_s"] + (c.get("init_train") or {}).get("train_wall_s", 0.0)
+
+
 def total_train_min(cells) -> float:
     """Minutes of training over cells, from their raw wall times (not the sum of each cell's rounded minutes)."""
-    return round(sum(c["train"]["train_wall_s"] for c in cells) / 60, 1)
+    return round(sum(cell_train_s(c) for c in cells) / 60, 1)
 
 
 def report(out: Path, baseline: str = "baseline") -> dict:
@@ -357,7 +428,7 @@ def report(out: Path, baseline: str = "baseline") -> dict:
         entry = {"task": c["task"], "row": c["row"], "seed": c["seed"], "success_pc": rate["pc"],
                  "wilson_95_pc": rate["wilson_95_pc"], "n": rate["n"],
                  "blind_pc": c["eval"]["blind"]["pc_success"], "chance_pc": round(100 * c["chance"], 1),
-                 "train_min": round(c["train"]["train_wall_s"] / 60, 1), "updt_s": c["train"]["updt_s"],
+                 "train_min": round(cell_train_s(c) / 60, 1), "updt_s": c["train"]["updt_s"],
                  "params": c["train"]["params"]}
         of = ROWS[c["row"]].eval_of
         entry["over_budget"] = not of and entry["train_min"] > CELL_BUDGET_MIN
@@ -382,6 +453,9 @@ def report(out: Path, baseline: str = "baseline") -> dict:
                  for name, (own, other) in DONOR_PAIRS.items() if own in c["eval"] and other in c["eval"]}
         if donor:
             entry["donor"] = {"view": c.get("donor_view"), **donor}
+        sources = prior_sources(c["eval"])
+        if sources:
+            entry["prior_sources"] = sources
         rows.append(entry)
     # One family per printed table: the rows against the baseline, the rows against their checkpoint's row, the
     # donor tests.
@@ -389,6 +463,7 @@ def report(out: Path, baseline: str = "baseline") -> dict:
     holm_family([d for r in rows if "vs_checkpoint_row" in r for k, d in r["vs_checkpoint_row"].items() if k != "row"])
     holm_family([r["donor"][name]["own_vs_donor"] for r in rows if "donor" in r for name in DONOR_PAIRS
                  if name in r["donor"]])
+    holm_family([p[k] for r in rows for p in r.get("prior_sources", {}).values() for k in PRIOR_SOURCE_PAIRS if k in p])
     result = {"cells": rows, "total_train_min": total_train_min(c for c in cells if not ROWS[c["row"]].eval_of)}
     write_json(out / "report.json", result)
     print("| task | row | seed | success (95% Wilson) | every view dropped | chance | vs baseline (won/lost, p, Holm) "
@@ -414,6 +489,26 @@ def report(out: Path, baseline: str = "baseline") -> dict:
                   + ", ".join(f"{titles.get(k, k)} {paired_text(d)}" for k, d in v.items() if k != "row"))
     _print_dropout_and_donor(rows)
     return result
+
+
+PRIOR_SOURCE_PAIRS = tuple(f"vs_{source}" for source in PRIOR_SOURCES)
+
+
+def prior_sources(evals: dict) -> dict:
+    """Per condition run with the cold or a donor's prior too: the three rates on the same episodes, and the
+    carried prior against each."""
+    out = {}
+    for name in evals:
+        other = {src: evals.get(f"{name}_{src}") for src in PRIOR_SOURCES}
+        if not any(other.values()):
+            continue
+        entry = {"recurrent": success_rate(evals[name]["successes"])}
+        for src, run in other.items():
+            if run:
+                entry[src] = success_rate(run["successes"])
+                entry[f"vs_{src}"] = paired_difference(evals[name]["successes"], run["successes"])
+        out[name] = entry
+    return out
 
 
 def rate_text(r: dict) -> str:
@@ -450,6 +545,19 @@ def _print_dropout_and_donor(rows: list[dict]) -> None:
         for r in dropped:
             cells = [rate_text(r["camera_dropout"][k]) if k in r["camera_dropout"] else "-" for k in names]
             print(f"| {r['task']} | {r['row']} | {r['seed']} | " + " | ".join(cells) + " |")
+    carried = [r for r in rows if "prior_sources" in r]
+    if carried:
+        print("\ncarried against cold and donor prior, same checkpoint and episodes, success (95% Wilson):")
+        print("| task | row | seed | views | carried | cold | donor | carried - cold (won/lost, p, Holm) "
+              "| carried - donor |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        for r in carried:
+            for name, d in r["prior_sources"].items():
+                cells = [rate_text(d[k]) if k in d else "-" for k in ("recurrent", *PRIOR_SOURCES)]
+                pairs = [paired_text(d[k]) if k in d else "-" for k in PRIOR_SOURCE_PAIRS]
+                title = CONDITION_TITLES.get(name, name).replace("0%", "all views") if name == "trained" else \
+                    CONDITION_TITLES.get(name, name)
+                print(f"| {r['task']} | {r['row']} | {r['seed']} | {title} | " + " | ".join(cells + pairs) + " |")
     donors = [r for r in rows if "donor" in r]
     if donors:
         print("\nprior-content (donor) test, success (95% Wilson):")

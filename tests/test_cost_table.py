@@ -25,3 +25,17 @@ def test_a_row_reports_every_column(row):
     assert r["params"] > 0 and r["chunk_ms_batch1"] > 0 and r["train_step_s_batch8"] > 0
     assert 0 < r["deploy_ckpt_mib"] <= r["train_ckpt_mib"]
     assert r["peak_rss_mib_training"] >= r["peak_rss_mib_inference"] > 0
+
+
+def test_the_views_lost_row_is_the_evidence_recipe_unrolled_over_the_camera_failure_span():
+    policy = cost_table.build("evoscene_views_lost")
+    m = policy.config.memory
+    assert policy.config.train_prior_mode == "bptt" and m.bptt_chunks == cost_table.CAMERA_FAILURE_SPAN
+    assert m.train_views_lost == 1.0 and m.hold_prior_when_blind and m.one_step_write_back
+    assert m.scene_to_state and m.scene_to_keypoints and m.lost_view_recall_weight == 1.0
+    assert policy.config.scratch.keypoint_presence and policy.config.loss_hooks == []
+    assert policy.config.prior_mode == "recurrent"
+    batch = cost_table.training_batch(policy)  # one unroll's sample, as lerobot-train windows it
+    assert batch["observation.state"].shape[1] == m.bptt_chunks
+    loss, _ = policy.forward(batch)
+    assert loss.requires_grad

@@ -238,3 +238,56 @@ def test_the_training_curve_is_read_from_the_log_by_window_count():
     assert losses("\n".join(["noise", *lines]), 25) == {25: 0.5, 50: 0.4, 75: 0.3}
     diffusion = evidence.ROWS["diffusion"].train_args
     assert "--policy.drop_n_last_frames=0" in diffusion and "--policy.n_obs_steps=2" in diffusion
+
+
+def test_the_views_lost_recipe_trains_on_from_its_ceiling_and_its_flags_parse_into_a_valid_config(tmp_path):
+    """The recipe row starts from its ceiling row's checkpoint (`--policy.path`) with its own steps; the two stages'
+    flags are accepted by lerobot-train's config parser and the policy's own checks (bptt, lost-view recall)."""
+    import draccus
+    from lerobot.configs.train import TrainPipelineConfig
+
+    recipe, ceiling = evidence.ROWS["views_lost"], evidence.ROWS["views_lost_ceiling"]
+    assert recipe.init_of == "views_lost_ceiling" and ceiling.preset and recipe.carries_prior
+    s = evidence.Settings(tmp_path, steps=3000)
+    init = tmp_path / "ceiling" / "pretrained_model"
+    args = [str(a) for a in evidence.train_args(s, recipe, tmp_path, "reach_rand", 0, tmp_path / "t", init)]
+    assert f"--policy.path={init}" in args and "--steps=400" in args and "--save_freq=400" in args
+    assert "--steps=3000" in [str(a) for a in evidence.train_args(s, ceiling, tmp_path, "reach_rand", 0, tmp_path)]
+    for row in (ceiling, recipe):
+        a = [x for x in evidence.train_args(s, row, tmp_path, "reach_rand", 0, tmp_path / "t")]
+        keep = [str(x) for x in a if not str(x).startswith(("--config_path", "--output_dir"))]
+        policy = draccus.parse(TrainPipelineConfig, config_path=str(evidence.CONFIGS / row.preset), args=keep).policy
+        policy.__post_init__()
+    assert policy.train_prior_mode == "bptt" and policy.memory.train_views_lost == 1.0
+    assert policy.memory.one_step_write_back and policy.memory.hold_prior_when_blind and policy.loss_hooks == []
+
+
+def test_views_lost_runs_the_cold_and_donor_prior_only_where_a_prior_is_carried():
+    s = evidence.Settings(Path("x"), evals=("base", "views_lost"))
+    assert set(s.conditions(evidence.ROWS["act_blanked"])) == {"trained", "blind", "dropout50", "blind_after_first"}
+    carried = s.conditions(evidence.ROWS["views_lost"])
+    for name in ("trained", "dropout50", "blind_after_first"):
+        for source, arg in evidence.PRIOR_SOURCES.items():
+            other = carried[f"{name}_{source}"]  # the same views lost; only the prior's source differs
+            assert other.dropout == carried[name].dropout and other.env_args == carried[name].env_args
+            assert set(other.policy_args) - set(carried[name].policy_args) == {arg}
+    assert "blind_cold" not in carried  # the base set has no prior variants
+    assert set(evidence.every_condition("head")) >= set(carried)
+
+
+def test_report_counts_the_stage_a_cell_started_from_and_pairs_carried_with_cold_and_donor(tmp_path):
+    _cell(tmp_path, "views_lost", [True, True, True, True], more={
+        "blind_after_first": [True, True, True, False], "blind_after_first_cold": [False, False, True, False],
+        "blind_after_first_donor": [False, True, False, False]})
+    f = tmp_path / "reach_rand" / "views_lost" / "seed0" / "cell.json"
+    c = json.loads(f.read_text())
+    c.update(init_of="views_lost_ceiling", init_train={"train_wall_s": 60 * evidence.CELL_BUDGET_MIN})
+    f.write_text(json.dumps(c))
+    r = evidence.report(tmp_path)["cells"][0]
+    assert r["train_min"] == evidence.CELL_BUDGET_MIN + 1 and r["over_budget"]
+    after = r["prior_sources"]["blind_after_first"]
+    assert after["recurrent"]["pc"] == 75.0 and after["cold"]["pc"] == 25.0 and after["donor"]["pc"] == 25.0
+    assert after["vs_cold"]["won"] == 2 and after["vs_cold"]["lost"] == 0
+    assert after["vs_donor"]["won"] == 2 and after["vs_donor"]["lost"] == 0
+    assert after["vs_cold"]["holm_p"] == after["vs_donor"]["holm_p"] == 1.0  # one family of two, p=0.5 each
+    assert "trained" not in r["prior_sources"]  # run with the carried prior only

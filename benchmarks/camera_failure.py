@@ -1,0 +1,112 @@
+"""The camera-failure table (issue 44): the recipe's checkpoint with the carried, the cold and a donor's prior,
+against LeRobot's ACT rows, every view lost from the step the cue ends, on the same evaluation episodes.
+
+    python benchmarks/camera_failure.py --recipe runs/cfgo8/uncovered_reach/bptt_span_from_cold \
+        --peers runs/camfail_act/uncovered_reach --out benchmarks/results/views_lost/camera_failure.json
+
+`--recipe` holds the memory runner's cells (`seed<k>/cell.json`, benchmarks/memory.py), `--peers` the evidence
+runner's (`<row>/seed<k>/cell.json`, benchmarks/evidence.py, `--evals camera_failure`). Both runners evaluate the
+same seeds, so episode i is the same scene in every run and the comparisons pair episode by episode, pooled over
+the training seeds. The better peer is the one with the higher pooled rate. The three comparisons of the
+table are one Holm family.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from evidence import holm_family, paired_difference, paired_text, rate_text, success_rate  # noqa: E402
+
+from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
+
+# The recipe's evaluations (memory runner names) and the peers' (evidence runner names).
+RECIPE = {"views kept": "recurrent", "carried": "dropped_after_cue", "cold": "dropped_after_cue_cold",
+          "donor": "dropped_after_cue_donor", "every view dropped": "blind"}
+PEER = {"views kept": "trained", "carried": "dropped_after_cue", "every view dropped": "blind"}
+
+
+def seeds_of(folder: Path) -> dict[int, dict]:
+    return {int(f.parent.name.removeprefix("seed")): json.loads(f.read_text()) for f in sorted(folder.glob("seed*/cell.json"))}
+
+
+def successes(cell: dict, name: str) -> list[bool]:
+    return (cell.get("evals") or cell["eval"])[name]["successes"]
+
+
+def table(recipe: Path, peers: Path) -> dict:
+    ours = seeds_of(recipe)
+    rows = {p.name: seeds_of(p) for p in sorted(peers.iterdir()) if p.is_dir() and seeds_of(p)}
+    seeds = sorted(s for s in ours if all(s in r for r in rows.values()))
+    if not seeds or not rows:
+        raise SystemExit(f"no training seed has both a recipe cell under {recipe} and every peer's under {peers}")
+    for s in seeds:
+        n = {len(successes(ours[s], RECIPE["carried"]))} | {len(successes(r[s], PEER["carried"])) for r in rows.values()}
+        if len(n) > 1 or ours[s]["eval_seed"] != next(iter(rows.values()))[s]["eval_seed"]:
+            raise SystemExit(f"seed {s}: the runs do not share their evaluation episodes ({n} episodes)")
+    per_seed = {}
+    for s in seeds:
+        per_seed[s] = {"recipe": {k: success_rate(successes(ours[s], v)) for k, v in RECIPE.items()},
+                       **{row: {k: success_rate(successes(r[s], v)) for k, v in PEER.items()} for row, r in rows.items()}}
+        per_seed[s]["chance_pc"] = round(100 * ours[s]["chance"], 1)
+
+    def pooled(cells: dict[int, dict], name: str) -> list[bool]:
+        return [x for s in seeds for x in successes(cells[s], name)]
+
+    carried = pooled(ours, RECIPE["carried"])
+    peer_rates = {row: success_rate(pooled(r, PEER["carried"])) for row, r in rows.items()}
+    better = max(peer_rates, key=lambda row: peer_rates[row]["pc"])
+    comparisons = {
+        "carried - cold": paired_difference(carried, pooled(ours, RECIPE["cold"])),
+        "carried - donor": paired_difference(carried, pooled(ours, RECIPE["donor"])),
+        f"carried - {better} (the better peer)": paired_difference(carried, pooled(rows[better], PEER["carried"])),
+    }
+    holm_family(list(comparisons.values()))
+    per_seed_vs = {s: {"carried - cold": paired_difference(successes(ours[s], RECIPE["carried"]), successes(ours[s], RECIPE["cold"])),
+                       "carried - donor": paired_difference(successes(ours[s], RECIPE["carried"]), successes(ours[s], RECIPE["donor"])),
+                       f"carried - {better}": paired_difference(successes(ours[s], RECIPE["carried"]),
+                                                                successes(rows[better][s], PEER["carried"]))}
+                   for s in seeds}
+    return {"recipe": str(recipe), "peers": str(peers), "seeds": seeds, "per_seed": per_seed,
+            "per_seed_comparisons": per_seed_vs, "pooled_peer_rates": peer_rates, "better_peer": better,
+            "pooled_comparisons": comparisons}
+
+
+def print_table(t: dict) -> None:
+    print("| row | seed | views kept | views lost after the cue: carried prior | cold prior | donor prior "
+          "| every view dropped | chance |")
+    print("|---|---|---|---|---|---|---|---|")
+    for s in t["seeds"]:
+        cell = t["per_seed"][s]
+        for row, r in cell.items():
+            if row == "chance_pc":
+                continue
+            name = "recipe" if row == "recipe" else f"LeRobot {row.replace('_', ' ')}"
+            print(f"| {name} | {s} | {rate_text(r['views kept'])} | {rate_text(r['carried'])} | "
+                  f"{rate_text(r['cold']) if 'cold' in r else '-'} | {rate_text(r['donor']) if 'donor' in r else '-'} | "
+                  f"{rate_text(r['every view dropped'])} | {cell['chance_pc']:.0f}% |")
+    print("\nper seed:")
+    for s, d in t["per_seed_comparisons"].items():
+        print(f"  seed {s}: " + ", ".join(f"{k} {paired_text(v)}" for k, v in d.items()))
+    print("\npooled over both seeds (one Holm family):")
+    for k, v in t["pooled_comparisons"].items():
+        print(f"  {k}: {paired_text(v, digits=3)}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--recipe", type=Path, required=True, help="the memory runner's cell folder of the recipe")
+    p.add_argument("--peers", type=Path, required=True, help="the evidence runner's task folder of the peer rows")
+    p.add_argument("--out", type=Path, default=None)
+    a = p.parse_args(argv)
+    t = table(a.recipe, a.peers)
+    print_table(t)
+    if a.out:
+        write_json(a.out, {"command": " ".join(["benchmarks/camera_failure.py", *(argv or sys.argv[1:])]), **t})
+
+
+if __name__ == "__main__":
+    main()
