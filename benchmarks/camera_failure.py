@@ -1,10 +1,12 @@
 """The camera-failure table (issue 44): the recipe's checkpoint with the carried, the cold and a donor's prior,
 against LeRobot's ACT rows, every view lost from the step the cue ends, on the same evaluation episodes.
 
-    python benchmarks/camera_failure.py --recipe runs/cfgo8/uncovered_reach/bptt_span_from_cold \
-        --peers runs/camfail_act/uncovered_reach --out benchmarks/results/views_lost/camera_failure.json
+    python benchmarks/camera_failure.py --recipe benchmarks/results/views_lost/variant8 \
+        --peers benchmarks/results/views_lost/camera_failure/peers \
+        --out benchmarks/results/views_lost/camera_failure/table.json
 
-`--recipe` holds the memory runner's cells (`seed<k>/cell.json`, benchmarks/memory.py), `--peers` the evidence
+`--recipe` holds the memory runner's cells (`seed<k>/cell.json`, benchmarks/memory.py, or as committed,
+`*seed<k>_cell.json`), `--peers` the evidence
 runner's (`<row>/seed<k>/cell.json`, benchmarks/evidence.py, `--evals camera_failure`). Both runners evaluate the
 same seeds, so episode i is the same scene in every run and the comparisons pair episode by episode, pooled over
 the training seeds. The better peer is the one with the higher pooled rate. The three comparisons of the
@@ -30,7 +32,11 @@ PEER = {"views kept": "trained", "carried": "dropped_after_cue", "every view dro
 
 
 def seeds_of(folder: Path) -> dict[int, dict]:
-    return {int(f.parent.name.removeprefix("seed")): json.loads(f.read_text()) for f in sorted(folder.glob("seed*/cell.json"))}
+    """A runner's cells by training seed: `seed<k>/cell.json` as the runners write them, or `*seed<k>_cell.json`
+    as they are committed under benchmarks/results/."""
+    cells = {int(f.parent.name.removeprefix("seed")): f for f in folder.glob("seed*/cell.json")}
+    cells.update({int(f.name.rsplit("seed", 1)[1].removesuffix("_cell.json")): f for f in folder.glob("*seed*_cell.json")})
+    return {s: json.loads(f.read_text()) for s, f in sorted(cells.items())}
 
 
 def successes(cell: dict, name: str) -> list[bool]:

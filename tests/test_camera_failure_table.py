@@ -59,3 +59,12 @@ def test_refuses_runs_that_do_not_share_their_episodes(tmp_path):
     _peer(tmp_path / "peers", "act", 0, [False, False], eval_seed=6000)
     with pytest.raises(SystemExit, match="do not share"):
         camera_failure.table(tmp_path / "recipe", tmp_path / "peers")
+
+
+def test_reads_cells_as_committed_under_results(tmp_path):
+    _recipe(tmp_path / "runner", 1, [True, False], [False, False], [False, False])
+    committed = tmp_path / "committed"
+    committed.mkdir()
+    (committed / "recipe_seed1_cell.json").write_text((tmp_path / "runner" / "seed1" / "cell.json").read_text())
+    assert list(camera_failure.seeds_of(committed)) == [1]
+    assert camera_failure.seeds_of(committed) == camera_failure.seeds_of(tmp_path / "runner")
