@@ -46,7 +46,7 @@ from train_log import losses as train_losses  # noqa: E402
 
 from lerobot_evoscene.tools.lerobot_scripts import BIN, SCRIPT_ENV, run_side_by_side, run_timed, suite_eval_command  # noqa: E402,E501
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
-from lerobot_evoscene.tools.success_stats import holm_adjust, sign_test_p  # noqa: E402
+from lerobot_evoscene.tools.success_stats import holm_adjust, sign_test_p, sign_test_p_worse  # noqa: E402
 
 CONFIGS = REPO / "policy_configs"
 CHUNK, EXECUTED = 16, 4  # every row: 16-step chunks, 4 executed per call (episodes are 17-60 steps)
@@ -464,7 +464,10 @@ def report(out: Path, baseline: str = "baseline") -> dict:
     holm_family([r["donor"][name]["own_vs_donor"] for r in rows if "donor" in r for name in DONOR_PAIRS
                  if name in r["donor"]])
     holm_family([p[k] for r in rows for p in r.get("prior_sources", {}).values() for k in PRIOR_SOURCE_PAIRS if k in p])
-    result = {"cells": rows, "total_train_min": total_train_min(c for c in cells if not ROWS[c["row"]].eval_of)}
+    peers = recipe_against_peers(cells)
+    holm_family(peers)
+    result = {"cells": rows, "total_train_min": total_train_min(c for c in cells if not ROWS[c["row"]].eval_of),
+              **({"recipe_against_peers": peers} if peers else {})}
     write_json(out / "report.json", result)
     print("| task | row | seed | success (95% Wilson) | every view dropped | chance | vs baseline (won/lost, p, Holm) "
           "| training | step |")
@@ -488,7 +491,44 @@ def report(out: Path, baseline: str = "baseline") -> dict:
             print(f"{r['task']} / {r['row']} / seed {r['seed']} against {v['row']} (the same checkpoint): "
                   + ", ".join(f"{titles.get(k, k)} {paired_text(d)}" for k, d in v.items() if k != "row"))
     _print_dropout_and_donor(rows)
+    if peers:
+        print(f"\n{RECIPE_ROW} against the better of {', '.join(PEER_ROWS)} per condition, seeds pooled:")
+        print("| task | views | seeds | recipe | better peer | recipe - peer (won/lost, p, Holm) | one-sided p (worse) |")
+        print("|---|---|---|---|---|---|---|")
+        for d in peers:
+            title = "all views" if d["condition"] == "trained" else CONDITION_TITLES.get(d["condition"], d["condition"])
+            print(f"| {d['task']} | {title} | {', '.join(map(str, d['seeds']))} | {rate_text(d['recipe'])} | "
+                  f"{d['peer']} {rate_text(d['peer_rate'])} | {paired_text(d)} | {d['worse_p']:.3f} |")
     return result
+
+
+RECIPE_ROW = "views_lost"
+PEER_ROWS = ("act", "act_blanked")
+
+
+def recipe_against_peers(cells: list[dict]) -> list[dict]:
+    """Per task and condition, the recipe row against the better peer row (higher pooled rate), episode by
+    episode over the training seeds both have run, with a one-sided sign test for "the recipe is worse"."""
+    out = []
+    for task in sorted({c["task"] for c in cells if c["row"] == RECIPE_ROW}):
+        ours = {c["seed"]: c for c in cells if c["task"] == task and c["row"] == RECIPE_ROW}
+        for name in ("trained", *VIEWS_LOST, "blind"):
+            seeds = sorted(s for s, c in ours.items() if name in c["eval"])
+            options = {}
+            for peer in PEER_ROWS:
+                theirs = {c["seed"]: c for c in cells if c["task"] == task and c["row"] == peer}
+                if seeds and all(s in theirs and name in theirs[s]["eval"]
+                                 and theirs[s]["eval_seed"] == ours[s]["eval_seed"] for s in seeds):
+                    options[peer] = [x for s in seeds for x in theirs[s]["eval"][name]["successes"]]
+            if not options:
+                continue
+            better = max(options, key=lambda peer: sum(options[peer]))
+            mine = [x for s in seeds for x in ours[s]["eval"][name]["successes"]]
+            d = paired_difference(mine, options[better])
+            out.append({"task": task, "condition": name, "seeds": seeds, "peer": better, "recipe": success_rate(mine),
+                        "peer_rate": success_rate(options[better]), **d,
+                        "worse_p": round(sign_test_p_worse(d["won"], d["lost"]), 4)})
+    return out
 
 
 PRIOR_SOURCE_PAIRS = tuple(f"vs_{source}" for source in PRIOR_SOURCES)

@@ -19,6 +19,15 @@ def test_sign_test_is_exact_and_two_sided():
     assert evidence.sign_test_p(1, 9) == evidence.sign_test_p(9, 1) == pytest.approx(2 * 11 / 1024)
 
 
+def test_the_one_sided_sign_test_finds_only_the_first_run_worse():
+    from lerobot_evoscene.tools.success_stats import sign_test_p_worse
+
+    assert sign_test_p_worse(0, 0) == 1.0
+    assert sign_test_p_worse(0, 5) == pytest.approx(1 / 32)  # lost every differing episode
+    assert sign_test_p_worse(5, 0) == 1.0  # won every one: no sign of being worse
+    assert sign_test_p_worse(1, 9) == pytest.approx(evidence.sign_test_p(1, 9) / 2)
+
+
 def test_wilson_bounds_print_as_whole_percents_rounded_once():
     # 42/50 has an exact lower bound of 71.49%; a bound kept at one decimal (71.5) would print as 72
     lo, hi = evidence.success_rate([True] * 42 + [False] * 8)["wilson_95_pc"]
@@ -291,3 +300,18 @@ def test_report_counts_the_stage_a_cell_started_from_and_pairs_carried_with_cold
     assert after["vs_donor"]["won"] == 2 and after["vs_donor"]["lost"] == 0
     assert after["vs_cold"]["holm_p"] == after["vs_donor"]["holm_p"] == 1.0  # one family of two, p=0.5 each
     assert "trained" not in r["prior_sources"]  # run with the carried prior only
+
+
+def test_report_sets_the_recipe_against_the_better_peer_on_each_condition_pooled_over_seeds(tmp_path, capsys):
+    t, f = True, False
+    for seed in (0, 1):
+        _cell(tmp_path, "views_lost", [t, t, f, f], seed, more={"blind_after_first": [t, t, t, f]})
+        _cell(tmp_path, "act", [t, t, t, f], seed, more={"blind_after_first": [f, f, f, f]})
+        _cell(tmp_path, "act_blanked", [t, f, f, f], seed, more={"blind_after_first": [t, f, f, f]})
+    peers = {d["condition"]: d for d in evidence.report(tmp_path)["recipe_against_peers"]}
+    assert peers["trained"]["peer"] == "act" and peers["blind_after_first"]["peer"] == "act_blanked"
+    assert peers["trained"]["seeds"] == [0, 1] and peers["trained"]["recipe"]["n"] == 8
+    assert (peers["trained"]["won"], peers["trained"]["lost"]) == (0, 2)
+    assert peers["trained"]["worse_p"] == 0.25 and "holm_p" in peers["trained"]
+    assert (peers["blind_after_first"]["won"], peers["blind_after_first"]["lost"]) == (4, 0)
+    assert "recipe - peer" in capsys.readouterr().out

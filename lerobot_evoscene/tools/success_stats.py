@@ -42,6 +42,13 @@ def sign_test_p(wins: int, losses: int) -> float:
     return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
 
 
+def sign_test_p_worse(wins: int, losses: int) -> float:
+    """One-sided exact sign test that the first run is worse: the chance of `wins` or fewer wins among the
+    differing episodes if each were a fair coin."""
+    n = wins + losses
+    return min(1.0, sum(math.comb(n, i) for i in range(wins + 1)) / 2**n) if n else 1.0
+
+
 def holm_adjust(p_values: list[float]) -> list[float]:
     """Holm's step-down correction of a family of p-values, in their order: the i-th smallest is multiplied by
     (m - i), made monotone and capped at 1. It controls the family-wise error rate without assuming independence."""
