@@ -111,10 +111,6 @@ ROWS: dict[str, Row] = {
         train_args=VIEWS_LOST_UNROLL, eval_args=("--policy.inference.action_noise_scale=0",),
         note="the views-lost recipe: the ceiling unrolled 400 steps over 3 calls, every later call blind, "
              "deployed with the one-step write-back, action noise 0"),
-    "views_lost_dropout": Row(preset="ablation_full.json", init_of="views_lost_ceiling", steps=400,
-        carries_prior=True, train_args=(*VIEWS_LOST_UNROLL, "--policy.memory.train_view_dropout=0.5"),
-        eval_args=("--policy.inference.action_noise_scale=0",),
-        note="the views-lost recipe with each view of each unrolled call also blanked with probability 0.5"),
     # LeRobot's defaults but for the sizes the CPU budget sets: two observation steps, every frame sampled
     # (drop_n_last_frames defaults to 7, which never samples the final approach of a 17-frame reach episode),
     # down_dims 128/256/512, whose step costs what 32/64/128 costs (the ResNet dominates; 256/512/1024 costs
