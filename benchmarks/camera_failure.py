@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from evidence import holm_family, paired_difference, paired_text, rate_text, success_rate  # noqa: E402
+from evidence import better_of, holm_family, paired_difference, paired_text, rate_text, success_rate  # noqa: E402
 
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
@@ -59,23 +59,22 @@ def table(recipe: Path, peers: Path) -> dict:
                        **{row: {k: success_rate(successes(r[s], v)) for k, v in PEER.items()} for row, r in rows.items()}}
         per_seed[s]["chance_pc"] = round(100 * ours[s]["chance"], 1)
 
-    def pooled(cells: dict[int, dict], name: str) -> list[bool]:
-        return [x for s in seeds for x in successes(cells[s], name)]
+    def pooled(cells: dict[int, dict], name: str, over: list[int]) -> list[bool]:
+        return [x for s in over for x in successes(cells[s], name)]
 
-    carried = pooled(ours, RECIPE["carried"])
-    peer_rates = {row: success_rate(pooled(r, PEER["carried"])) for row, r in rows.items()}
-    better = max(peer_rates, key=lambda row: peer_rates[row]["pc"])
-    comparisons = {
-        "carried - cold": paired_difference(carried, pooled(ours, RECIPE["cold"])),
-        "carried - donor": paired_difference(carried, pooled(ours, RECIPE["donor"])),
-        f"carried - {better} (the better peer)": paired_difference(carried, pooled(rows[better], PEER["carried"])),
-    }
+    peer_runs = {row: pooled(r, PEER["carried"], seeds) for row, r in rows.items()}
+    better = better_of(peer_runs)
+    against = {"cold": (ours, RECIPE["cold"]), "donor": (ours, RECIPE["donor"]), better: (rows[better], PEER["carried"])}
+
+    def compare(over: list[int], better_label: str) -> dict:
+        carried = pooled(ours, RECIPE["carried"], over)
+        return {f"carried - {k}{better_label if k == better else ''}": paired_difference(carried, pooled(c, name, over))
+                for k, (c, name) in against.items()}
+
+    comparisons = compare(seeds, " (the better peer)")
     holm_family(list(comparisons.values()))
-    per_seed_vs = {s: {"carried - cold": paired_difference(successes(ours[s], RECIPE["carried"]), successes(ours[s], RECIPE["cold"])),
-                       "carried - donor": paired_difference(successes(ours[s], RECIPE["carried"]), successes(ours[s], RECIPE["donor"])),
-                       f"carried - {better}": paired_difference(successes(ours[s], RECIPE["carried"]),
-                                                                successes(rows[better][s], PEER["carried"]))}
-                   for s in seeds}
+    per_seed_vs = {s: compare([s], "") for s in seeds}
+    peer_rates = {row: success_rate(run) for row, run in peer_runs.items()}
     return {"recipe": str(recipe), "peers": str(peers), "seeds": seeds, "per_seed": per_seed,
             "per_seed_comparisons": per_seed_vs, "pooled_peer_rates": peer_rates, "better_peer": better,
             "pooled_comparisons": comparisons}

@@ -209,6 +209,8 @@ CAMERA_DROPOUT = tuple(eval_sets("head")["camera_dropout"])
 CONDITION_TITLES = {"trained": "0%", "dropout25": "25% per view and step", "dropout50": "50% per view and step",
                     "blind_after_first": "every view after the first re-observation",
                     "dropped_after_cue": "every view after the cue", "blind": "every view"}
+# The same conditions as a table's "views" column names them.
+VIEW_TITLES = {**CONDITION_TITLES, "trained": "all views", "blind": "every view dropped"}
 VIEWS_LOST = (*CAMERA_DROPOUT, "dropped_after_cue")  # the conditions of the camera table
 DONOR_PAIRS = {"all views": ("trained", "donor"), "view replaced": ("own_view_replaced", "donor_view_replaced"),
                "view blanked": ("own_view_blanked", "donor_view_blanked")}
@@ -484,20 +486,19 @@ def report(out: Path, baseline: str = "baseline") -> dict:
         if r["over_budget"]:
             print(f"over the {CELL_BUDGET_MIN:.0f}-minute training budget: {r['task']} / {r['row']} / seed "
                   f"{r['seed']} ({r['train_min']:.1f} min)")
-    titles = {**CONDITION_TITLES, "trained": "all views", "blind": "every view dropped"}
     for r in rows:
         if "vs_checkpoint_row" in r:
             v = r["vs_checkpoint_row"]
             print(f"{r['task']} / {r['row']} / seed {r['seed']} against {v['row']} (the same checkpoint): "
-                  + ", ".join(f"{titles.get(k, k)} {paired_text(d)}" for k, d in v.items() if k != "row"))
+                  + ", ".join(f"{VIEW_TITLES.get(k, k)} {paired_text(d)}" for k, d in v.items() if k != "row"))
     _print_dropout_and_donor(rows)
     if peers:
         print(f"\n{RECIPE_ROW} against the better of {', '.join(PEER_ROWS)} per condition, seeds pooled:")
         print("| task | views | seeds | recipe | better peer | recipe - peer (won/lost, p, Holm) | one-sided p (worse) |")
         print("|---|---|---|---|---|---|---|")
         for d in peers:
-            title = "all views" if d["condition"] == "trained" else CONDITION_TITLES.get(d["condition"], d["condition"])
-            print(f"| {d['task']} | {title} | {', '.join(map(str, d['seeds']))} | {rate_text(d['recipe'])} | "
+            print(f"| {d['task']} | {VIEW_TITLES.get(d['condition'], d['condition'])} | "
+                  f"{', '.join(map(str, d['seeds']))} | {rate_text(d['recipe'])} | "
                   f"{d['peer']} {rate_text(d['peer_rate'])} | {paired_text(d)} | {d['worse_p']:.3f} |")
     return result
 
@@ -506,23 +507,27 @@ RECIPE_ROW = "views_lost"
 PEER_ROWS = ("act", "act_blanked")
 
 
+def better_of(runs: dict[str, list[bool]]) -> str:
+    """The row whose pooled per-episode successes are the most (the first of a tie)."""
+    return max(runs, key=lambda row: sum(runs[row]))
+
+
 def recipe_against_peers(cells: list[dict]) -> list[dict]:
     """Per task and condition, the recipe row against the better peer row (higher pooled rate), episode by
     episode over the training seeds both have run, with a one-sided sign test for "the recipe is worse"."""
     out = []
     for task in sorted({c["task"] for c in cells if c["row"] == RECIPE_ROW}):
         ours = {c["seed"]: c for c in cells if c["task"] == task and c["row"] == RECIPE_ROW}
+        peers = {peer: {c["seed"]: c for c in cells if c["task"] == task and c["row"] == peer} for peer in PEER_ROWS}
         for name in ("trained", *VIEWS_LOST, "blind"):
             seeds = sorted(s for s, c in ours.items() if name in c["eval"])
-            options = {}
-            for peer in PEER_ROWS:
-                theirs = {c["seed"]: c for c in cells if c["task"] == task and c["row"] == peer}
-                if seeds and all(s in theirs and name in theirs[s]["eval"]
-                                 and theirs[s]["eval_seed"] == ours[s]["eval_seed"] for s in seeds):
-                    options[peer] = [x for s in seeds for x in theirs[s]["eval"][name]["successes"]]
+            options = {peer: [x for s in seeds for x in theirs[s]["eval"][name]["successes"]]
+                       for peer, theirs in peers.items()
+                       if seeds and all(s in theirs and name in theirs[s]["eval"]
+                                        and theirs[s]["eval_seed"] == ours[s]["eval_seed"] for s in seeds)}
             if not options:
                 continue
-            better = max(options, key=lambda peer: sum(options[peer]))
+            better = better_of(options)
             mine = [x for s in seeds for x in ours[s]["eval"][name]["successes"]]
             d = paired_difference(mine, options[better])
             out.append({"task": task, "condition": name, "seeds": seeds, "peer": better, "recipe": success_rate(mine),
@@ -595,9 +600,8 @@ def _print_dropout_and_donor(rows: list[dict]) -> None:
             for name, d in r["prior_sources"].items():
                 cells = [rate_text(d[k]) if k in d else "-" for k in ("recurrent", *PRIOR_SOURCES)]
                 pairs = [paired_text(d[k]) if k in d else "-" for k in PRIOR_SOURCE_PAIRS]
-                title = CONDITION_TITLES.get(name, name).replace("0%", "all views") if name == "trained" else \
-                    CONDITION_TITLES.get(name, name)
-                print(f"| {r['task']} | {r['row']} | {r['seed']} | {title} | " + " | ".join(cells + pairs) + " |")
+                print(f"| {r['task']} | {r['row']} | {r['seed']} | {VIEW_TITLES.get(name, name)} | "
+                      + " | ".join(cells + pairs) + " |")
     donors = [r for r in rows if "donor" in r]
     if donors:
         print("\nprior-content (donor) test, success (95% Wilson):")

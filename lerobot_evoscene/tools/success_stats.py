@@ -39,7 +39,7 @@ def sign_test_p(wins: int, losses: int) -> float:
     if n == 0:
         return 1.0
     k = min(wins, losses)
-    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
+    return min(1.0, 2 * sign_test_p_worse(k, n - k))  # twice the smaller tail
 
 
 def sign_test_p_worse(wins: int, losses: int) -> float:
