@@ -31,16 +31,13 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
-from evidence import CHUNK, EXECUTED, ROWS  # noqa: E402
+from evidence import CAMERA_FAILURE_SPAN, CHUNK, EXECUTED, ROWS, views_lost_unroll  # noqa: E402
 
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 VIEWS = ("head", "wrist", "external")
 RES, STATE, ACTION, BATCH = 96, 10, 4, 8
 POLICY_ROWS = ("evoscene", "evoscene_no_prefix", "evoscene_views_lost", "act", "diffusion")
-# The camera-failure test unrolls uncovered_reach's cue-to-decision span of 6 calls (benchmarks/memory.py's
-# bptt_span); the evidence runner's views_lost row, on reach, 3.
-CAMERA_FAILURE_SPAN = 6
 
 
 def features():
@@ -70,8 +67,7 @@ def overrides(args: tuple[str, ...]) -> dict:
 def views_lost_recipe() -> dict:
     """The camera-failure recipe's deployed and unrolled stage as config fields: the evidence runner's views_lost
     row over its ceiling's flags, unrolling the camera-failure span, with the recurrent prior on."""
-    fields = overrides((*ROWS["views_lost_ceiling"].train_args, *ROWS["views_lost"].train_args))
-    fields["memory"]["bptt_chunks"] = CAMERA_FAILURE_SPAN
+    fields = overrides((*ROWS["views_lost_ceiling"].train_args, *views_lost_unroll(CAMERA_FAILURE_SPAN)))
     fields["loss_hooks"] = list(fields["loss_hooks"])
     return {**fields, "prior_mode": "recurrent"}
 

@@ -18,7 +18,8 @@ intervals, the chance level and paired differences against the baseline row on t
 `camera_dropout` (each view blanked per env step at 25 and 50%; every view blanked after the first
 re-observation), `donor` (the paper's own-versus-donor prior test, on rows that carry the prior) and
 `camera_failure` (memory tasks: every view black from the step the cue ends, `--env.events=drop_views@cue`)
-and `views_lost` (all views, 50% per view and step, every view after the first re-observation). On rows
+and `views_lost` (all views, 50% per view and step, every view after the first re-observation, the donor view
+lost from the start). On rows
 that carry the prior, `camera_failure` and `views_lost` also run each condition with the cold and a donor's
 prior on the same episodes.
 
@@ -78,6 +79,17 @@ VIEWS_LOST_UNROLL = (
     "--policy.memory.scene_to_state=true", "--policy.memory.scene_to_keypoints=true",
     "--policy.memory.lost_view_recall_weight=1.0", "--policy.memory.hold_prior_when_blind=true",
     "--policy.memory.train_views_lost=1.0", "--policy.memory.one_step_write_back=true")
+# The camera-failure test unrolls uncovered_reach's cue-to-decision span of 6 calls (benchmarks/memory.py's
+# bptt_span); the views_lost row, on reach, 3.
+CAMERA_FAILURE_SPAN = 6
+
+
+def views_lost_unroll(calls: int) -> tuple[str, ...]:
+    """The recipe's unrolled stage over `calls` consecutive calls."""
+    return tuple(f"--policy.memory.bptt_chunks={calls}" if a.startswith("--policy.memory.bptt_chunks=") else a
+                 for a in VIEWS_LOST_UNROLL)
+
+
 ROWS: dict[str, Row] = {
     "lingbot_vla": Row(preset="ablation_lingbot_vla.json", note="no scene prefix: a plain pi0.5-style VLA"),
     "baseline": Row(preset="ablation_baseline.json", note="scene prefix, no training-only heads, prior off"),
@@ -173,7 +185,8 @@ def eval_sets(donor_view: str) -> dict[str, dict[str, Condition]]:
         # Views lost per step and after the first re-observation; on rows that carry a prior, each also with
         # the cold and a donor's prior on the same episodes (the camera-failure pairs, on any task).
         "views_lost": {"trained": Condition(), "dropout50": lost["dropout50"],
-                       "blind_after_first": lost["blind_after_first"]},
+                       "blind_after_first": lost["blind_after_first"],
+                       "own_view_blanked": Condition(env_args=(blanked,))},
     }
 
 
@@ -208,7 +221,8 @@ EVAL_SETS = tuple(eval_sets("head"))
 CAMERA_DROPOUT = tuple(eval_sets("head")["camera_dropout"])
 CONDITION_TITLES = {"trained": "0%", "dropout25": "25% per view and step", "dropout50": "50% per view and step",
                     "blind_after_first": "every view after the first re-observation",
-                    "dropped_after_cue": "every view after the cue", "blind": "every view"}
+                    "dropped_after_cue": "every view after the cue", "blind": "every view",
+                    "own_view_blanked": "the donor view from the start"}
 # The same conditions as a table's "views" column names them.
 VIEW_TITLES = {**CONDITION_TITLES, "trained": "all views", "blind": "every view dropped"}
 VIEWS_LOST = (*CAMERA_DROPOUT, "dropped_after_cue")  # the conditions of the camera table

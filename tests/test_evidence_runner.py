@@ -273,9 +273,10 @@ def test_the_views_lost_recipe_trains_on_from_its_ceiling_and_its_flags_parse_in
 
 def test_views_lost_runs_the_cold_and_donor_prior_only_where_a_prior_is_carried():
     s = evidence.Settings(Path("x"), evals=("base", "views_lost"))
-    assert set(s.conditions(evidence.ROWS["act_blanked"])) == {"trained", "blind", "dropout50", "blind_after_first"}
+    assert set(s.conditions(evidence.ROWS["act_blanked"])) == {"trained", "blind", "dropout50", "blind_after_first",
+                                                                   "own_view_blanked"}
     carried = s.conditions(evidence.ROWS["views_lost"])
-    for name in ("trained", "dropout50", "blind_after_first"):
+    for name in ("trained", "dropout50", "blind_after_first", "own_view_blanked"):
         for source, arg in evidence.PRIOR_SOURCES.items():
             other = carried[f"{name}_{source}"]  # the same views lost; only the prior's source differs
             assert other.dropout == carried[name].dropout and other.env_args == carried[name].env_args
