@@ -90,9 +90,6 @@ def views_lost_unroll(calls: int) -> tuple[str, ...]:
                  for a in VIEWS_LOST_UNROLL)
 
 
-PARTIAL_UNROLL = (*(a for a in VIEWS_LOST_UNROLL if not a.startswith("--policy.memory.train_views_lost")),
-                  "--policy.memory.train_views_lost=0.5", "--policy.memory.train_view_dropout=0.5",
-                  "--policy.memory.train_view_dropout_calls=carried")
 ROWS: dict[str, Row] = {
     "lingbot_vla": Row(preset="ablation_lingbot_vla.json", note="no scene prefix: a plain pi0.5-style VLA"),
     "baseline": Row(preset="ablation_baseline.json", note="scene prefix, no training-only heads, prior off"),
@@ -122,26 +119,10 @@ ROWS: dict[str, Row] = {
         "--policy.memory.scene_to_state=true"),
         note="the views-lost recipe's first stage: full's heads, cold training prior, keypoint presence, scene read "
              "into the state"),
-    "views_lost_ceiling_dropout": Row(preset="ablation_full.json", train_args=(
-        "--policy.train_prior_mode=cold", "--policy.scratch.keypoint_presence=true",
-        "--policy.memory.scene_to_state=true", "--policy.memory.train_view_dropout=0.5"),
-        note="the views-lost ceiling with each view of each training sample blanked with probability 0.5"),
     "views_lost": Row(preset="ablation_full.json", init_of="views_lost_ceiling", steps=400, carries_prior=True,
         train_args=VIEWS_LOST_UNROLL, eval_args=("--policy.inference.action_noise_scale=0",),
         note="the views-lost recipe: the ceiling unrolled 400 steps over 3 calls, every later call blind, "
              "deployed with the one-step write-back, action noise 0"),
-    # Variant 9 (docs/notebook/views_lost.md): the later calls of the unroll blind with probability 1/2, and each
-    # of their views blanked with probability 1/2 otherwise; from the ceiling, or from the ceiling trained with
-    # each view blanked with probability 1/2.
-    "views_lost_partial": Row(preset="ablation_full.json", init_of="views_lost_ceiling", steps=400,
-        carries_prior=True, train_args=PARTIAL_UNROLL, eval_args=("--policy.inference.action_noise_scale=0",),
-        note="variant 9a"),
-    "views_lost_partial_dc": Row(preset="ablation_full.json", init_of="views_lost_ceiling_dropout", steps=400,
-        carries_prior=True, train_args=PARTIAL_UNROLL, eval_args=("--policy.inference.action_noise_scale=0",),
-        note="variant 9b"),
-    "views_lost_dc": Row(preset="ablation_full.json", init_of="views_lost_ceiling_dropout", steps=400,
-        carries_prior=True, train_args=VIEWS_LOST_UNROLL, eval_args=("--policy.inference.action_noise_scale=0",),
-        note="variant 9c"),
     # LeRobot's defaults but for the sizes the CPU budget sets: two observation steps, every frame sampled
     # (drop_n_last_frames defaults to 7, which never samples the final approach of a 17-frame reach episode),
     # down_dims 128/256/512, whose step costs what 32/64/128 costs (the ResNet dominates; 256/512/1024 costs

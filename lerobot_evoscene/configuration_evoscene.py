@@ -25,7 +25,6 @@ BACKBONE_FAMILIES = ("qwen2_5_vl",)
 PRIOR_MODES = ("recurrent", "cold")
 PRIOR_CARRIES = ("replace", "gated")  # see lerobot_evoscene/memory/prior_carry.py
 PRIOR_SOURCES = ("own", "donor")  # see lerobot_evoscene/prior_donor.py
-VIEW_DROPOUT_CALLS = ("every", "carried")  # see lerobot_evoscene/memory/lost_views.py
 TRAIN_PRIOR_MODES = ("cold", "warm", "stored", "bptt")
 TIME_SAMPLINGS = ("uniform", "beta")
 DTYPES = ("float32", "bfloat16", "mixed_bfloat16")
@@ -148,10 +147,6 @@ class MemoryConfig:
     # was carried from a call that saw them (bptt's later calls; a warm or stored prior). 0: off.
     train_view_dropout: float = 0.0
     train_views_lost: float = 0.0
-    # Which training calls `train_view_dropout` blanks: "every" call; or only the "carried" ones, whose prior was
-    # carried from a call that saw (bptt's later calls, a warm or stored prior), so that what a call with views
-    # missing is handed was always written from every view.
-    train_view_dropout_calls: str = "every"
 
 
 @dataclass
@@ -563,15 +558,6 @@ class EvoSceneConfig(PreTrainedConfig):
             if not 0.0 <= getattr(m, name) <= 1.0:
                 raise EvoSceneConfigError(f"`memory.{name}` is a probability in [0, 1] (0: off), got "
                                           f"{getattr(m, name)}.")
-        if m.train_view_dropout_calls not in VIEW_DROPOUT_CALLS:
-            raise EvoSceneConfigError(f"`memory.train_view_dropout_calls` must be one of {VIEW_DROPOUT_CALLS}, got "
-                                      f"{m.train_view_dropout_calls!r}.")
-        if m.train_view_dropout_calls == "carried" and self.train_prior_mode not in ("warm", "stored", "bptt"):
-            raise EvoSceneConfigError(
-                "`memory.train_view_dropout_calls`=\"carried\" blanks views only on calls whose prior was carried, "
-                f"but train_prior_mode={self.train_prior_mode!r} carries none; use \"bptt\", \"warm\" or \"stored\", "
-                "or train_view_dropout_calls=\"every\"."
-            )
         if m.train_views_lost and self.train_prior_mode not in ("warm", "stored", "bptt"):
             raise EvoSceneConfigError(
                 f"`memory.train_views_lost`={m.train_views_lost} blinds calls whose prior was carried from a call "

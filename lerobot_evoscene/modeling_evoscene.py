@@ -23,7 +23,7 @@ from lerobot_evoscene.checkpoint_checks import EvoSceneCheckpointError, check_tr
 from lerobot_evoscene.configuration_evoscene import EvoSceneConfig, EvoSceneConfigError
 from lerobot_evoscene.memory.prior_carry import PRIOR_CARRY_INIT_KEEP
 from lerobot_evoscene.memory.lost_view_recall import last_seen, lost_view_recall_loss
-from lerobot_evoscene.memory.lost_views import as_carried, blank_views, lost_view_mask, normal_to_uniform
+from lerobot_evoscene.memory.lost_views import blank_views, lost_view_mask, normal_to_uniform
 from lerobot_evoscene.memory.scene_prior_store import STORE_FILE, ScenePriorStore
 from lerobot_evoscene.memory.truncated_bptt import split_calls, write_back
 from lerobot_evoscene.model.augmentation import random_shift, shift_offsets
@@ -383,7 +383,7 @@ class EvoScenePolicy(PreTrainedPolicy):
             keys = self._frame_keys(batch, inp.batch_size) if stored else None
             prior, prior_logs, carried = self._training_prior(inp, batch, keys)
             views_lost = self._views_lost(batch, inp.batch_size, inp.state.device, carried)
-            per_sample, logs, _, z0 = self.chunk_loss(batch, inp, prior, views_lost, carried=carried)
+            per_sample, logs, _, z0 = self.chunk_loss(batch, inp, prior, views_lost)
             logs.update(prior_logs)
             if stored and self.training:
                 # What this chunk hands on after P actions: its scene target at that key frame.
@@ -413,11 +413,9 @@ class EvoScenePolicy(PreTrainedPolicy):
         for i, (call, valid) in enumerate(calls):
             if i:
                 inp = self._inputs(call, training=True)
-            # The first call's prior counts as cold here: it is the seeing call whose write-back the later ones carry.
             per_sample, call_logs, prefix, _ = self.chunk_loss(call, inp, prior, later_lost if i else None,
                                                                recall_index=seen if hold else None,
-                                                               seen_keypoints=seen_keypoints,
-                                                               carried=torch.full((b,), bool(i)))
+                                                               seen_keypoints=seen_keypoints)
             if hold:
                 blind = prefix.blind.to(call["index"].device)
                 seen = call["index"] if seen is None else torch.where(blind, seen, call["index"])
@@ -444,16 +442,13 @@ class EvoScenePolicy(PreTrainedPolicy):
         return self._scene_state.key_frame_index(self.config.warm_prior_period)
 
     def chunk_loss(self, batch: dict, inp: ModelInputs, prior: Tensor | None, views_lost: Tensor | None = None,
-                   recall_index: Tensor | None = None, seen_keypoints: Tensor | None = None,
-                   carried: Tensor | None = None):
+                   recall_index: Tensor | None = None, seen_keypoints: Tensor | None = None):
         """One control call's training loss from `prior`: the per-sample (B,) loss, its logs, the prefix pass (a
         write-back that keeps its graph starts from it) and the scene target z_0 (B, K, N_prior, D).
         `views_lost` (B,) bool: rows whose call sees no view (memory/lost_views.py). `recall_index` (B,): with
         memory.hold_prior_when_blind, the frame each row's prior was last written from by a call that saw; a
         blind row's cue recall target is that frame's, the view its held prior can restore. `seen_keypoints`
-        (B, V·K·F): the keypoints of the unroll's last call that saw, lost-view recall's target on a blind call.
-        `carried` (B,) bool: rows whose prior was carried from a call that saw, the only ones
-        memory.train_view_dropout blanks with train_view_dropout_calls="carried" (None: none carried)."""
+        (B, V·K·F): the keypoints of the unroll's last call that saw, lost-view recall's target on a blind call."""
         cfg = self.config
         b, device = inp.batch_size, inp.state.device
         pad = cfg.scratch.random_shift_px
@@ -465,8 +460,6 @@ class EvoScenePolicy(PreTrainedPolicy):
         images = random_shift(inp.images, pad, shift_offsets(shift, pad)) if pad else inp.images
         lost = None
         if dropout or views_lost is not None:
-            if view_u is not None and cfg.memory.train_view_dropout_calls == "carried":
-                view_u = torch.where(as_carried(carried, b, device)[:, None], view_u, torch.ones_like(view_u))
             lost = lost_view_mask(view_u if view_u is not None else torch.ones(b, len(images), device=device),
                                   dropout, views_lost)
         blanked = lost is not None and bool(lost.any())

@@ -73,18 +73,3 @@ def test_the_unroll_logs_it_and_it_is_refused_where_no_call_is_blind_after_a_see
         tiny_config(**{**RECALL, "scene_to_keypoints": False})
     with pytest.raises(EvoSceneConfigError, match="lost_view_recall_weight"):
         tiny_config(**{**RECALL, "lost_view_recall_weight": -1.0})
-
-
-def test_a_call_that_lost_some_views_recalls_those_and_keeps_its_own_for_the_others():
-    p = build(train_views_lost=0.0, train_view_dropout=0.5, train_view_dropout_calls="carried")
-    second, _, prefix0, handed = unrolled_calls(p)
-    seen = last_seen(prefix0, None)
-    inp = p._inputs(second, training=True)
-    inp.images[1] = torch.zeros_like(inp.images[1])  # view 1 lost, the others seen, on both rows
-    prefix1 = p.model.encode_prefix(inp.images, inp.lang_tokens, inp.lang_mask, handed)
-    assert not bool(prefix1.present[:, 1].any()) and bool(prefix1.present[:, 0].all())
-    assert not bool(prefix1.blind.any())
-    target = last_seen(prefix1, seen).view_as(prefix1.keypoints)
-    torch.testing.assert_close(target[:, 1], seen.view_as(prefix1.keypoints)[:, 1])  # the lost view: last seen
-    torch.testing.assert_close(target[:, 0], prefix1.keypoints[:, 0].detach())  # the seen one: its own
-    assert not torch.allclose(target[:, 0], seen.view_as(prefix1.keypoints)[:, 0])  # a new frame, new keypoints

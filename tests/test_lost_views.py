@@ -95,50 +95,6 @@ def test_views_are_lost_only_where_a_prior_was_carried_from_a_call_that_saw():
         tiny_config(train_view_dropout=1.5)
 
 
-def prefix_images(p: EvoScenePolicy) -> list:
-    """The images of every prefix pass the policy makes from now on, one list of views per pass."""
-    passes, encode = [], p.model.encode_prefix
-
-    def spy(images, *args, **kwargs):
-        passes.append([img.detach().clone() for img in images])
-        return encode(images, *args, **kwargs)
-
-    p.model.encode_prefix = spy
-    return passes
-
-
-def black(images, row: int) -> list[bool]:
-    return [bool(img[row].abs().sum() == 0) for img in images]
-
-
-def test_dropout_on_carried_calls_leaves_the_seeing_call_whole_and_blanks_the_later_ones():
-    p = policy(train_prior_mode="bptt", bptt_chunks=3, train_view_dropout=1.0, train_view_dropout_calls="carried")
-    passes = prefix_images(p)
-    p.unrolled_loss(unroll_window(p.config, [10, 20], [0, 1]))
-    # The first call's pass writes the prior from every view; each later call has one blanked pass (and one over
-    # the frames as recorded, for its scene target z_0).
-    assert not any(black(passes[0], 0) + black(passes[0], 1))
-    blanked = [q for q in passes if all(black(q, 0) + black(q, 1))]
-    assert len(blanked) == 2 and len(passes) == 5
-    every = policy(train_prior_mode="bptt", bptt_chunks=3, train_view_dropout=1.0)
-    passes = prefix_images(every)
-    every.unrolled_loss(unroll_window(every.config, [10, 20], [0, 1]))
-    assert all(black(passes[0], 0))  # "every" blanks the first call too
-    # A warm prior: only the row whose prior was carried loses its views.
-    w = policy(train_prior_mode="warm", train_view_dropout=1.0, train_view_dropout_calls="carried")
-    batch = make_batch(w.config, time_steps=2)
-    inp = w._inputs(batch, training=True)
-    inp.prev_is_pad[0] = True
-    prior, _, carried = w._training_prior(inp, batch)
-    passes = prefix_images(w)
-    w.chunk_loss(batch, inp, prior, carried=carried)
-    assert not any(black(passes[0], 0)) and all(black(passes[0], 1))
-    with pytest.raises(EvoSceneConfigError, match="train_view_dropout_calls.*carries none"):
-        tiny_config(train_view_dropout=0.5, train_view_dropout_calls="carried")
-    with pytest.raises(EvoSceneConfigError, match="train_view_dropout_calls` must be one of"):
-        tiny_config(train_view_dropout_calls="later")
-
-
 def test_a_view_less_calls_action_loss_reaches_the_seeing_calls_frames_through_the_write_back():
     p = policy(train_prior_mode="bptt", bptt_chunks=2, train_views_lost=1.0)
     batch = unroll_window(p.config, [10, 20], [0, 1])

@@ -10,11 +10,10 @@ variance of 0.22 (docs/notebook/views_lost.md, variant 5). The route was then tr
 the expert no longer reads. Here the target is the policy's own perception, with no file and nothing privileged:
 
     L = mean over the V·K·F features of (sg(kp_t) + P s_p - target)²,
-    target[v] = sg(kp_seen[v]) for a view v the call did not see, sg(kp_t[v]) for one it saw,
+    target = sg(kp_seen) on a call that saw no view, sg(kp_t) on one that saw,
 
-with kp_seen[v] the keypoints of view v at the unroll's last call that saw it. A seen view trains P to add
-nothing; a lost one, to say what that camera last showed. On a call that saw no view, kp_seen is the last
-seeing call's (the call whose write-back a held prior is); on one that lost some views, the others are its own.
+with kp_seen the keypoints of the unroll's last call that saw (the call whose write-back a held prior is). A
+seeing call trains P to add nothing; a blind one, to say what the cameras last showed.
 """
 
 from __future__ import annotations
@@ -33,10 +32,8 @@ def lost_view_recall_loss(model, prefix, seen_keypoints: Tensor | None) -> Tenso
 
 
 def last_seen(prefix, seen_keypoints: Tensor | None) -> Tensor:
-    """The keypoints the next call's recall targets, per view: this call's where it saw the view, else the ones
-    it was handed."""
-    kp = prefix.keypoints.float().detach()  # (B, V, K, F)
+    """The keypoints the next call's recall targets: this call's where it saw, else the ones it was handed."""
+    kp = prefix.keypoints.float().flatten(1).detach()
     if seen_keypoints is None:
-        return kp.flatten(1)
-    lost = ~prefix.present.to(kp.device)[:, :, None, None]
-    return torch.where(lost, seen_keypoints.detach().to(kp).view_as(kp), kp).flatten(1)
+        return kp
+    return torch.where(prefix.blind.to(kp.device)[:, None], seen_keypoints.detach().to(kp), kp)

@@ -3,9 +3,7 @@
 A carried scene is worth its cost when the present observation is missing something, yet training on recorded
 demonstrations shows every view at every call. Two options take views away, on the policy's inputs only:
 
-- `memory.train_view_dropout`: each view of each training call is blanked with this probability; with
-  `train_view_dropout_calls="carried"` only on the calls whose prior was carried from a call that saw (the later
-  calls of an unroll), so the scene a call with views missing is handed was always written from every view;
+- `memory.train_view_dropout`: each view of each training call is blanked with this probability;
 - `memory.train_views_lost`: with this probability a sample's call sees no view at all, but only a call whose
   prior was carried from a call that saw them: the later calls of a `bptt` unroll, or a `warm` / `stored`
   call whose prior was written from frame t-P (never the first call of an episode, which starts cold).
@@ -29,13 +27,6 @@ def lost_view_mask(uniforms: Tensor, view_dropout: float, views_lost: Tensor | N
     if views_lost is not None:
         lost = lost | views_lost[:, None].to(lost.device)
     return lost
-
-
-def as_carried(carried: Tensor | None, batch_size: int, device) -> Tensor:
-    """(B,) bool on `device`: the rows whose prior was carried; None means none was."""
-    if carried is None:
-        return torch.zeros(batch_size, dtype=torch.bool, device=device)
-    return carried.to(device=device, dtype=torch.bool)
 
 
 def blank_views(images: list[Tensor], lost: Tensor) -> list[Tensor]:
