@@ -222,7 +222,7 @@ CAMERA_DROPOUT = tuple(eval_sets("head")["camera_dropout"])
 CONDITION_TITLES = {"trained": "0%", "dropout25": "25% per view and step", "dropout50": "50% per view and step",
                     "blind_after_first": "every view after the first re-observation",
                     "dropped_after_cue": "every view after the cue", "blind": "every view",
-                    "own_view_blanked": "the donor view from the start"}
+                    "own_view_blanked": "the donor view lost from the start"}
 # The same conditions as a table's "views" column names them.
 VIEW_TITLES = {**CONDITION_TITLES, "trained": "all views", "blind": "every view dropped"}
 VIEWS_LOST = (*CAMERA_DROPOUT, "dropped_after_cue")  # the conditions of the camera table
@@ -437,6 +437,10 @@ def total_train_min(cells) -> float:
 
 def report(out: Path, baseline: str = "baseline") -> dict:
     cells = [json.loads(f.read_text()) for f in sorted(out.glob("*/*/seed*/cell.json"))]
+    gone = sorted({c["row"] for c in cells if c["row"] not in ROWS})
+    if gone:  # a removed variant's cells stay on disk; their numbers are in the notebook
+        print(f"left out of the report, rows this runner no longer has: {', '.join(gone)}")
+        cells = [c for c in cells if c["row"] in ROWS]
     rows = []
     for c in cells:
         t = c["eval"]["trained"]

@@ -96,6 +96,14 @@ def _cell(out: Path, row: str, successes: list[bool], seed: int = 0, more: dict 
                  **{k: _run(v) for k, v in (more or {}).items()}}}))
 
 
+def test_report_leaves_out_the_cells_of_a_removed_row_and_says_so(tmp_path, capsys):
+    _cell(tmp_path, "baseline", [True, False])
+    _cell(tmp_path, "a_removed_variant", [True, True])
+    result = evidence.report(tmp_path)
+    assert [r["row"] for r in result["cells"]] == ["baseline"]
+    assert "no longer has: a_removed_variant" in capsys.readouterr().out
+
+
 def test_report_flags_a_cell_trained_past_the_budget(tmp_path):
     _cell(tmp_path, "baseline", [True, False])
     slow = tmp_path / "reach_rand" / "baseline" / "seed0" / "cell.json"
