@@ -531,13 +531,14 @@ def better_of(runs: dict[str, list[bool]]) -> str:
 
 
 def recipe_against_peers(cells: list[dict]) -> list[dict]:
-    """Per task and condition, the recipe row against the better peer row (higher pooled rate), episode by
-    episode over the training seeds both have run, with a one-sided sign test for "the recipe is worse"."""
+    """Per task and condition, the recipe row against the better peer row (higher pooled rate, among the peer
+    rows evaluated under that condition on every seed), episode by episode over the training seeds both have
+    run, with a one-sided sign test for "the recipe is worse"."""
     out = []
     for task in sorted({c["task"] for c in cells if c["row"] == RECIPE_ROW}):
         ours = {c["seed"]: c for c in cells if c["task"] == task and c["row"] == RECIPE_ROW}
         peers = {peer: {c["seed"]: c for c in cells if c["task"] == task and c["row"] == peer} for peer in PEER_ROWS}
-        for name in ("trained", *VIEWS_LOST, "blind"):
+        for name in ("trained", *VIEWS_LOST, "own_view_blanked", "blind"):
             seeds = sorted(s for s, c in ours.items() if name in c["eval"])
             options = {peer: [x for s in seeds for x in theirs[s]["eval"][name]["successes"]]
                        for peer, theirs in peers.items()
