@@ -68,3 +68,21 @@ def test_reads_cells_as_committed_under_results(tmp_path):
     (committed / "recipe_seed1_cell.json").write_text((tmp_path / "runner" / "seed1" / "cell.json").read_text())
     assert list(camera_failure.seeds_of(committed)) == [1]
     assert camera_failure.seeds_of(committed) == camera_failure.seeds_of(tmp_path / "runner")
+
+
+def test_a_row_beside_is_shown_with_its_own_priors_and_compared_but_never_the_peer(tmp_path, capsys):
+    t, f = True, False
+    for s in (0, 1):
+        _recipe(tmp_path / "recipe", s, [t, t, t, f], [f, f, t, f], [f, t, f, f])
+        _peer(tmp_path / "peers", "act", s, [f, f, f, f])
+        _peer(tmp_path / "beside", "full", s, [t, t, f, f])  # better than ACT, yet not a peer
+        cell = json.loads((tmp_path / "beside" / "full" / f"seed{s}" / "cell.json").read_text())
+        cell["eval"]["dropped_after_cue_cold"] = _run([f, t, f, f])
+        (tmp_path / "beside" / "full" / f"seed{s}" / "cell.json").write_text(json.dumps(cell))
+    r = camera_failure.table(tmp_path / "recipe", tmp_path / "peers", tmp_path / "beside")
+    assert r["better_peer"] == "act" and r["beside_rows"] == ["full"]
+    assert r["per_seed"][0]["full"]["cold"]["pc"] == 25.0 and "donor" not in r["per_seed"][0]["full"]
+    c = r["pooled_comparisons"]
+    assert c["carried - full"]["won"] == 2 and c["carried - full"]["lost"] == 0 and "holm_p" in c["carried - full"]
+    camera_failure.print_table(r)
+    assert "EvoScene full" in capsys.readouterr().out
