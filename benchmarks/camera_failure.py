@@ -41,8 +41,13 @@ def seeds_of(folder: Path) -> dict[int, dict]:
     return {s: json.loads(f.read_text()) for s, f in sorted(cells.items())}
 
 
+def evaluations(cell: dict) -> dict:
+    """A cell's runs by name: the memory runner keeps them under "evals", the evidence runner under "eval"."""
+    return cell.get("evals") or cell["eval"]
+
+
 def successes(cell: dict, name: str) -> list[bool]:
-    return (cell.get("evals") or cell["eval"])[name]["successes"]
+    return evaluations(cell)[name]["successes"]
 
 
 def row_folders(folder: Path | None) -> dict[str, dict[int, dict]]:
@@ -54,20 +59,20 @@ def row_folders(folder: Path | None) -> dict[str, dict[int, dict]]:
 def table(recipe: Path, peers: Path, beside: Path | None = None) -> dict:
     ours = seeds_of(recipe)
     rows, others = row_folders(peers), row_folders(beside)
-    seeds = sorted(s for s in ours if all(s in r for r in (*rows.values(), *others.values())))
+    everyone = (*rows.values(), *others.values())
+    seeds = sorted(s for s in ours if all(s in r for r in everyone))
     if not seeds or not rows:
         raise SystemExit(f"no training seed has both a recipe cell under {recipe} and every peer's under {peers}")
     for s in seeds:
-        n = {len(successes(ours[s], RECIPE["carried"]))} | {
-            len(successes(r[s], PEER["carried"])) for r in (*rows.values(), *others.values())}
-        if len(n) > 1 or any(ours[s]["eval_seed"] != r[s]["eval_seed"] for r in (*rows.values(), *others.values())):
+        n = {len(successes(ours[s], RECIPE["carried"]))} | {len(successes(r[s], PEER["carried"])) for r in everyone}
+        if len(n) > 1 or any(ours[s]["eval_seed"] != r[s]["eval_seed"] for r in everyone):
             raise SystemExit(f"seed {s}: the runs do not share their evaluation episodes ({n} episodes)")
     per_seed = {}
     for s in seeds:
         per_seed[s] = {"recipe": {k: success_rate(successes(ours[s], v)) for k, v in RECIPE.items()},
                        **{row: {k: success_rate(successes(r[s], v)) for k, v in PEER.items()} for row, r in rows.items()},
                        **{row: {k: success_rate(successes(r[s], v)) for k, v in BESIDE.items()
-                                if v in (r[s].get("evals") or r[s]["eval"])} for row, r in others.items()}}
+                                if v in evaluations(r[s])} for row, r in others.items()}}
         per_seed[s]["chance_pc"] = round(100 * ours[s]["chance"], 1)
 
     def pooled(cells: dict[int, dict], name: str, over: list[int]) -> list[bool]:

@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
-import statistics
 import subprocess
 import sys
 import time
@@ -23,14 +21,15 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
 from evidence import CAMERA_FAILURE_SPAN, CHUNK, CONFIGS, EXECUTED, ROWS, views_lost_unroll  # noqa: E402
+from train_log import step_windows  # noqa: E402
 
+from lerobot_evoscene.tools.lerobot_scripts import BIN  # noqa: E402
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 BUDGET_MIN = 45
 CEILING_STEPS = 3600
 UNROLL_STEPS = (400, 400)  # variant 7's stage, then variant 8's on top of it, each from a fresh optimizer
 RATE_STEPS = {"ceiling": 400, "unroll": 100}
-UPDATE_S = re.compile(r"updt_s:([0-9.]+)")
 
 
 def common(data: Path, seed: int) -> list[str]:
@@ -61,16 +60,19 @@ def rate_stages(ceiling: Path) -> list[tuple[str, int, list[str]]]:
 
 
 def train(name: str, steps: int, args: list[str], base: list[str], out: Path) -> dict:
-    cmd = [str(Path(sys.executable).parent / "lerobot-train"), *base, f"--output_dir={out / name}",
-           f"--steps={steps}", f"--save_freq={steps}", *args]
+    log = out / f"{name}.log"
+    cmd = [str(BIN / "lerobot-train"), *base, f"--output_dir={out / name}", f"--steps={steps}", f"--save_freq={steps}",
+           *args]
+    # The machine's own OpenMP settings, as the committed runs had (the runners' SCRIPT_ENV sets a passive wait
+    # policy; a short run under it here took 0.37 s per ceiling step against 0.29); offline, as every script here.
     t0 = time.perf_counter()
-    with open(out / f"{name}.log", "w") as log:
-        subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=True)
+    with open(log, "w") as f:
+        subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
     wall = time.perf_counter() - t0
-    updates = [float(u) for u in UPDATE_S.findall((out / f"{name}.log").read_text())][1:]  # the first: warm-up
+    updt_s, _, _ = step_windows(log.read_text(), name)
     print(f"{time.strftime('%H:%M:%S')} {name}: {steps} steps in {wall / 60:.1f} min", flush=True)
     return {"stage": name, "steps": steps, "wall_s": round(wall, 1), "args": " ".join(args),
-            "updt_s": round(statistics.mean(updates), 4) if updates else None}
+            "updt_s": round(updt_s, 4)}
 
 
 def machine() -> dict:
