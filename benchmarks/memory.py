@@ -20,7 +20,8 @@ configuration_evoscene.py). Every checkpoint then runs `lerobot-eval` once per e
     (own_view_replaced, donor_view_replaced) and with V blanked (own_view_blanked, donor_view_blanked).
 
 The `cue_visible` mode is the learned ceiling: its own recording and every evaluation keep the cue in view
-(`show:cue@cue`), so the task needs no memory. A cell (`<out>/<task>/<mode>/seed<k>/cell.json`) that exists is
+(the task's `cue_visible_events`: `show:cue@cue`; on occluded_reach `hide:occluder@cue`, the cover unseen), so
+the task needs no memory. A cell (`<out>/<task>/<mode>/seed<k>/cell.json`) that exists is
 kept and a trained checkpoint is not trained again, so a stopped run resumes. `--report` writes
 `<out>/report.json` and a table with 95% Wilson intervals, chance, and recurrent against cold prior paired over
 the same episodes (sign test).
@@ -41,7 +42,13 @@ from lerobot_evoscene.tools.lerobot_scripts import SCRIPT_ENV, run_side_by_side,
 from lerobot_evoscene.tools.result_file import write_json  # noqa: E402
 
 PRESET = "ablation_full.json"
-CUE_VISIBLE_EVENTS = "show:cue@cue"  # the task's hide fires first at that step, then the cue is shown again
+
+
+def cue_visible_events(task: str) -> str:
+    """The `--env.events` schedule that keeps the task's cue in view ("" on a task that never hides it)."""
+    from lerobot_evoscene.envs.tasks import make_task
+
+    return make_task(task).cue_visible_events
 
 
 @dataclass(frozen=True)
@@ -106,7 +113,8 @@ def record(out: Path, task: str, episodes: int, msaa: int, cue_visible: bool, pr
     root = out / "data" / name
     if not (root / "meta" / "info.json").is_file():
         root.parent.mkdir(parents=True, exist_ok=True)
-        events = [f"--events={CUE_VISIBLE_EVENTS}"] if cue_visible else []
+        shown = cue_visible_events(task) if cue_visible else ""
+        events = [f"--events={shown}"] if shown else []
         events += ["--privileged-teacher"] if privileged else []
         run_timed([sys.executable, "-m", "lerobot_evoscene.data.record_suite", f"--root={root}",
                    f"--repo-id=local/{task}", f"--task={task}", f"--episodes={episodes}", "--randomized",
@@ -164,8 +172,9 @@ def run_cell(s: evidence.Settings, task: str, mode_name: str, seed: int, data: P
             continue
         if mode.cue_visible:  # the ceiling keeps the cue in view in every evaluation too
             events = [a.split("=", 1)[1] for a in extra if a.startswith("--env.events=")]
+            events = [e for e in (cue_visible_events(task), *events) if e]
             extra = (*[a for a in extra if not a.startswith("--env.events=")],
-                     "--env.events=" + ";".join([CUE_VISIBLE_EVENTS, *events]))
+                     *(["--env.events=" + ";".join(events)] if events else []))
         todo[name] = (evidence.eval_command(s, cell, ckpt, folder / f"eval_{name}", dropout, (*always, *extra)),
                       folder / f"eval_{name}.log")
     if todo:

@@ -461,7 +461,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         lost = None
         if dropout or views_lost is not None:
             lost = lost_view_mask(view_u if view_u is not None else torch.ones(b, len(images), device=device),
-                                  dropout, views_lost)
+                                  dropout, views_lost, cfg.memory.train_views_kept_min)
         blanked = lost is not None and bool(lost.any())
         prefix = self.model.encode_prefix(blank_views(images, lost) if blanked else images, inp.lang_tokens,
                                           inp.lang_mask, prior)
@@ -485,14 +485,17 @@ class EvoScenePolicy(PreTrainedPolicy):
             # Without a Scene Predictor hook the target is the current scene at every key frame.
             scene_future = s_p[:, None].expand(-1, self.model.num_scene_frames, -1, -1)
         if blanked:  # a blanked call's scene target comes from the frames as recorded, not from its prefix
+            rows = lost.any(dim=1).nonzero().squeeze(1)  # only the blanked rows pay for the second pass
             with torch.no_grad():
-                clean = self.model.encode_prefix(images, inp.lang_tokens, inp.lang_mask, prior).s_p
+                clean = self.model.encode_prefix([im[rows] for im in images], inp.lang_tokens[rows],
+                                                 inp.lang_mask[rows], None if prior is None else prior[rows]).s_p
                 if ctx is not None and ctx.scene_prediction is not None:
-                    clean = self.loss_hooks["pred"].predictor(inp.state, clean, inp.actions, inp.action_is_pad,
-                                                              offsets)
+                    clean = self.loss_hooks["pred"].predictor(inp.state[rows], clean, inp.actions[rows],
+                                                              inp.action_is_pad[rows],
+                                                              None if offsets is None else offsets[rows])
                 else:
                     clean = clean[:, None].expand(-1, self.model.num_scene_frames, -1, -1)
-            scene_future = torch.where(lost.any(dim=1)[:, None, None, None], clean, scene_future)
+            scene_future = scene_future.index_copy(0, rows, clean.to(scene_future.dtype))
             logs_blanked = {"views_blanked": lost.float().mean().item()}
         else:
             logs_blanked = {}

@@ -22,6 +22,16 @@ def test_modes_differ_only_in_the_training_prior_and_the_ceiling_keeps_the_cue()
     assert "--policy.inference.prior_source=donor" in memory.EVALS["donor_prior"][1]
 
 
+def test_the_ceilings_schedule_keeps_each_memory_tasks_cue_in_view_and_names_its_objects():
+    from lerobot_evoscene.envs.suite_env import EvoSceneFetchEnv
+
+    assert memory.cue_visible_events("remember_side") == "show:cue@cue"
+    assert memory.cue_visible_events("occluded_reach") == "hide:occluder@cue"
+    assert memory.cue_visible_events("uncovered_reach") == ""
+    for task in ("remember_side", "occluded_reach", "remember_color"):  # a schedule the env accepts
+        EvoSceneFetchEnv(task, resolution=16, events=memory.cue_visible_events(task)).close()
+
+
 def test_the_spanning_unroll_reaches_from_the_last_cue_call_to_the_latest_decision():
     """remember_side Rand: calls every 4 steps; the cue is last seen by the call at cue_steps - 4 and the decision
     call is at cue_steps + delay_steps, so the longest delay (4 periods) needs 6 calls in one unroll."""

@@ -66,18 +66,23 @@ def test_remember_side_lamp_shows_the_cue_then_goes_out():
     env.close()
 
 
-def test_occluded_reach_marker_in_view_then_under_the_cover():
-    env = EvoSceneFetchEnv("occluded_reach", resolution=RES)
+@pytest.mark.parametrize("cover_hidden", [False, True])
+def test_occluded_reach_marker_in_view_then_under_the_cover(cover_hidden):
+    """With hide:occluder@cue (an event at the step the task's cover drops) the cover drops unseen: the marker
+    stays in view, and the cover is where it would be."""
+    env = EvoSceneFetchEnv("occluded_reach", resolution=RES, events="hide:occluder@cue" if cover_hidden else "")
     obs, _ = env.reset(seed=1)
     task = env.task_obj
     rc = project(env, "head", [*task.goal_xy, TABLE_TOP_Z])
     for t in range(task.decision_step + 1):
         px = pixel(obs, rc, "head")
-        if t < task.cue_steps:
+        if t < task.cue_steps or cover_hidden:
             assert looks_like(px, GREEN), f"step {t}: marker pixel {px}"
         else:
             assert looks_like(px, OCCLUDER_RGBA), f"step {t}: the cover should hide the marker, pixel {px}"
+        if t >= task.cue_steps:
             assert env.scene.model.geom("goal").rgba[3] == 1.0  # still there
+            np.testing.assert_allclose(env.scene.object_xy("occluder"), task.cover_xy, atol=1e-6)
         obs = hold(env, 1)
     env.close()
 

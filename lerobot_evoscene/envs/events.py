@@ -18,7 +18,8 @@ String syntax (``--env.events``, ``record_suite --events``): events separated by
 On a memory task STEP may also name a point of the episode's own timeline, drawn at reset: ``cue`` (the step
 the cue goes out) or ``decision`` (the decision step), optionally ``+N`` steps later: ``drop_views@cue`` blinds
 the policy for the rest of the episode once the cue is gone, ``show:cue@cue`` keeps the cue in view (the
-task's own hide fires first at the same step).
+task's own hide fires first at the same step). At one step, moves and covers fire before hides and shows:
+``hide:occluder@cue`` drops occluded_reach's cover unseen, where it would lie.
 
 Example: ``--env.events='occlude:goal@8;drop_view:wrist@20'``. Object names are the task's scene bodies
 (``goal``, ``block_red``, ``cue``, ...); an unknown one is refused when the env is built, with the list.
@@ -175,11 +176,17 @@ def check_targets(events: Iterable[Event], objects: Iterable[str], task: str, fi
             raise ValueError(f"{field}: {str(e)!r} names no object of task {task!r}; its objects are {objects}.")
 
 
+# Within one step, objects are placed before their visibility is set: ``hide:occluder@cue`` keeps out of view
+# the cover that occluded_reach drops at that step (a cue-visible recording of it), as ``show:cue@cue`` follows
+# remember_side's own hide.
+FIRE_ORDER = (MOVE, OCCLUDE, HIDE, SHOW, DROP_VIEW, DROP_VIEWS)
+
+
 class EpisodeEvents:
     """One episode's schedule, played on a scene (a ``fetch_scene.FetchScene``), and the views it dropped."""
 
     def __init__(self, events: Sequence[Event] = ()):
-        self.events = tuple(sorted(events))
+        self.events = tuple(sorted(events, key=lambda e: (e.step, FIRE_ORDER.index(e.kind), e)))
         self.dropped_views: set[str] = set()
 
     def fire(self, scene, step: int) -> None:

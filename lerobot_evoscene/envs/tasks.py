@@ -293,6 +293,9 @@ class MemoryTask(Task):
     """
 
     block_gripper = True  # fingers held closed: the gripper action is a no-op too
+    # `--env.events` that keep the cue in view through the episode (the learned ceiling's and cue recall's
+    # counterfactual recording): the task's own hide fires first at that step, then the cue is shown again.
+    cue_visible_events = "show:cue@cue"
     cue_periods = Periods(2, (1, 2, 3))
     delay_periods = Periods(2, (2, 3, 4))
     reach_budget = 36  # steps the expert's reach needs at most, with margin
@@ -439,6 +442,7 @@ class OccludedReachTask(MemoryTask):
     # A raised marker (a puck 3 cm tall, inside the 4 cm cover): a flat disc is invisible to depth, so the
     # privileged teacher (depth without the cover) would carry nothing of where it lies.
     puck_half_height = 0.75 * OCCLUDER_HALF[2]
+    cue_visible_events = "hide:occluder@cue"  # the cover drops unseen, where it would lie: the puck stays in view
 
     def scene_spec(self):
         from lerobot_evoscene.envs.fetch_scene import Marker, SceneSpec
@@ -480,6 +484,7 @@ class UncoveredReachTask(OccludedReachTask):
     """
 
     name = "uncovered_reach"
+    cue_visible_events = ""  # no cover: the puck is never hidden
     instruction = "remember where the green marker is, then touch it when the fingers open"
     # occluded_reach's touch rule at the puck's height: a guess is going down within its cover's footprint.
     touch_height = TABLE_TOP_Z + 2 * OccludedReachTask.puck_half_height + 0.02  # fingers just above the puck

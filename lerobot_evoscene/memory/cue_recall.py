@@ -90,7 +90,8 @@ def load_for_training(config, dataset_meta, image_keys: list[str], keypoints) ->
     if not path.is_file():
         raise EvoSceneConfigError(
             f"`memory.cue_recall_weight`={config.memory.cue_recall_weight} trains against lit keypoint features, but {path} does "
-            "not exist. Record the same episodes with the cue kept in view (record_suite --events=show:cue@cue) "
+            "not exist. Record the same episodes with the cue kept in view (record_suite --events with the task's "
+            "cue_visible_events: show:cue@cue, or hide:occluder@cue on occluded_reach) "
             "and write them with python -m lerobot_evoscene.memory.cue_recall_targets --checkpoint CKPT --lit-root "
             "LIT --root DATA, or set memory.cue_recall_weight=0."
         )

@@ -64,7 +64,8 @@ def check_same_episodes(dark: dict[str, np.ndarray], lit: dict[str, np.ndarray],
         raise EvoSceneConfigError(
             f"The lit recording at {lit_root} is not the dark recording at {dark_root} with the cue kept in view: "
             f"{why}. Record both with the same record_suite arguments (task, episodes, --randomized, seed), the lit "
-            "one with --events=show:cue@cue added."
+            "one with the task's cue_visible_events added (--events=show:cue@cue; on occluded_reach "
+            "--events=hide:occluder@cue)."
         )
 
 
