@@ -65,10 +65,11 @@ def rows_at(row_of: torch.Tensor, frame_index: torch.Tensor) -> torch.Tensor:
 
 
 def save_tensors(tensors: dict[str, torch.Tensor], path: str | Path, metadata: dict[str, str]) -> Path:
-    """A safetensors file written whole or not at all: a crashed precompute never leaves half a file behind."""
+    """A safetensors file written whole or not at all: a crashed precompute never leaves half a file behind, and
+    two writing the same file at once (two training seeds on one recording) each replace it whole."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
     save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp), metadata=metadata)
     os.replace(tmp, path)
     return path
