@@ -123,18 +123,6 @@ ROWS: dict[str, Row] = {
         train_args=VIEWS_LOST_UNROLL, eval_args=("--policy.inference.action_noise_scale=0",),
         note="the views-lost recipe: the ceiling unrolled 400 steps over 3 calls, every later call blind, "
              "deployed with the one-step write-back, action noise 0"),
-    # Variant 10 (docs/notebook/views_lost.md): the ceiling with each view blanked with probability 0.35 but one
-    # always kept, so that it learns calls with fewer views and never a call with none; 2400 steps keep its second
-    # prefix pass inside the reach budget. Its unroll is the recipe's, every view seen on the first call.
-    "views_lost_ceiling_kept": Row(preset="ablation_full.json", steps=2400, train_args=(
-        "--policy.train_prior_mode=cold", "--policy.scratch.keypoint_presence=true",
-        "--policy.memory.scene_to_state=true", "--policy.memory.train_view_dropout=0.35",
-        "--policy.memory.train_views_kept_min=1"),
-        note="the views-lost ceiling with each view blanked with probability 0.35, one view always kept"),
-    "views_lost_kept": Row(preset="ablation_full.json", init_of="views_lost_ceiling_kept", steps=400,
-        carries_prior=True, train_args=(*VIEWS_LOST_UNROLL, "--policy.memory.train_view_dropout=0.0"),
-        eval_args=("--policy.inference.action_noise_scale=0",),
-        note="variant 10: the recipe's unroll from the ceiling that keeps one view"),
     # LeRobot's defaults but for the sizes the CPU budget sets: two observation steps, every frame sampled
     # (drop_n_last_frames defaults to 7, which never samples the final approach of a 17-frame reach episode),
     # down_dims 128/256/512, whose step costs what 32/64/128 costs (the ResNet dominates; 256/512/1024 costs

@@ -147,9 +147,6 @@ class MemoryConfig:
     # was carried from a call that saw them (bptt's later calls; a warm or stored prior). 0: off.
     train_view_dropout: float = 0.0
     train_views_lost: float = 0.0
-    # The views `train_view_dropout` always leaves a call (0: it may blank every one); `train_views_lost` still
-    # blinds its calls whole.
-    train_views_kept_min: int = 0
 
 
 @dataclass
@@ -561,9 +558,6 @@ class EvoSceneConfig(PreTrainedConfig):
             if not 0.0 <= getattr(m, name) <= 1.0:
                 raise EvoSceneConfigError(f"`memory.{name}` is a probability in [0, 1] (0: off), got "
                                           f"{getattr(m, name)}.")
-        if m.train_views_kept_min < 0:
-            raise EvoSceneConfigError(f"`memory.train_views_kept_min` is a number of views, >= 0 (0: per-view "
-                                      f"blanking may blank every view), got {m.train_views_kept_min}.")
         if m.train_views_lost and self.train_prior_mode not in ("warm", "stored", "bptt"):
             raise EvoSceneConfigError(
                 f"`memory.train_views_lost`={m.train_views_lost} blinds calls whose prior was carried from a call "

@@ -461,7 +461,7 @@ class EvoScenePolicy(PreTrainedPolicy):
         lost = None
         if dropout or views_lost is not None:
             lost = lost_view_mask(view_u if view_u is not None else torch.ones(b, len(images), device=device),
-                                  dropout, views_lost, cfg.memory.train_views_kept_min)
+                                  dropout, views_lost)
         blanked = lost is not None and bool(lost.any())
         prefix = self.model.encode_prefix(blank_views(images, lost) if blanked else images, inp.lang_tokens,
                                           inp.lang_mask, prior)

@@ -58,25 +58,6 @@ def test_a_lost_view_is_a_black_frame_and_the_inputs_stay_as_they_were():
     assert all(torch.equal(a, b) for a, b in zip(images, before))
 
 
-def test_per_view_blanking_keeps_the_views_asked_for_but_a_blind_call_stays_blind():
-    u = torch.tensor([[0.1, 0.3, 0.2], [0.9, 0.1, 0.8], [0.05, 0.02, 0.01], [0.1, 0.2, 0.3]])
-    blind = torch.tensor([False, False, False, True])
-    assert lost_view_mask(u, 0.5, blind).tolist() == [[True] * 3, [False, True, False], [True] * 3, [True] * 3]
-    # kept_min=1: the view whose draw came closest to keeping it stays; rows that kept a view already are as before
-    assert lost_view_mask(u, 0.5, blind, kept_min=1).tolist() == [
-        [True, False, True], [False, True, False], [False, True, True], [True] * 3]
-    assert lost_view_mask(u, 0.5, None, kept_min=2).tolist() == [
-        [True, False, False], [False, True, False], [False, False, True], [True, False, False]]
-    assert not lost_view_mask(u, 1.0, None, kept_min=5).any()  # more than the views: every view kept
-    draws = lost_view_mask(torch.rand(4000, 3), 0.5, None, kept_min=1)
-    assert not draws.all(dim=1).any() and draws.any(dim=1).float().mean() > 0.8
-
-
-def test_a_negative_number_of_kept_views_is_refused():
-    with pytest.raises(EvoSceneConfigError, match="train_views_kept_min"):
-        tiny_config(train_view_dropout=0.25, train_views_kept_min=-1)
-
-
 def test_blanking_changes_the_prefix_but_not_the_recording_the_teacher_targets_or_the_scene_target():
     seeing, blind = policy(**HOOKS), policy(train_view_dropout=1.0, **HOOKS)
     blind.load_state_dict(seeing.state_dict())

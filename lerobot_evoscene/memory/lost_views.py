@@ -3,9 +3,7 @@
 A carried scene is worth its cost when the present observation is missing something, yet training on recorded
 demonstrations shows every view at every call. Two options take views away, on the policy's inputs only:
 
-- `memory.train_view_dropout`: each view of each training call is blanked with this probability, keeping at
-  least `memory.train_views_kept_min` views (the ones whose draw came closest to keeping them), so that per-view
-  blanking teaches calls with fewer views without also teaching calls with none, which the state alone answers;
+- `memory.train_view_dropout`: each view of each training call is blanked with this probability;
 - `memory.train_views_lost`: with this probability a sample's call sees no view at all, but only a call whose
   prior was carried from a call that saw them: the later calls of a `bptt` unroll, or a `warm` / `stored`
   call whose prior was written from frame t-P (never the first call of an episode, which starts cold).
@@ -22,15 +20,10 @@ import torch
 from torch import Tensor
 
 
-def lost_view_mask(uniforms: Tensor, view_dropout: float, views_lost: Tensor | None, kept_min: int = 0) -> Tensor:
-    """(B, V) True where a view is blanked: per view with probability `view_dropout` (one uniform per view), the
-    `kept_min` views with the largest uniforms always kept, and every view of the rows in `views_lost` ((B,) bool
-    or None)."""
+def lost_view_mask(uniforms: Tensor, view_dropout: float, views_lost: Tensor | None) -> Tensor:
+    """(B, V) True where a view is blanked: per view with probability `view_dropout` (one uniform per view),
+    and every view of the rows in `views_lost` ((B,) bool or None)."""
     lost = uniforms < view_dropout
-    kept = min(kept_min, uniforms.shape[1])
-    if kept:
-        top = uniforms.topk(kept, dim=1).indices
-        lost = lost.scatter(1, top, False)
     if views_lost is not None:
         lost = lost | views_lost[:, None].to(lost.device)
     return lost
